@@ -1,0 +1,11 @@
+//! fmov-core: the headless engine of fmov.
+//!
+//! Data flows one way: scan folder -> (masks, matches) -> optimiser -> mesh + poses -> export / eval.
+//! This crate knows nothing of any UI; the CLI (`fmov`) and the studio both drive it.
+
+pub mod camera;
+pub mod eval;
+pub mod geometry;
+pub mod mesh;
+pub mod scan;
+pub mod synth;
