@@ -1,1 +1,41 @@
-fn main() {}
+//! `fmov`: the headless engine's command line. It depends on `fmov-core` only (no GUI crates).
+
+mod check;
+mod eval;
+mod synth;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Debug, Parser)]
+#[command(name = "fmov", version, about = "Free-moving object reconstruction and pose estimation from monocular RGB video")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Validate a scan folder and print its summary; exits non-zero with the reason when invalid.
+    Check(check::Args),
+    /// Render a textured mesh (OBJ+MTL+texture, glTF/GLB) into a synthetic scan with ground truth.
+    Synth(synth::Args),
+    /// Score a result folder (poses.json + mesh) against a scan's ground truth; writes metrics.json.
+    Eval(eval::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Check(args) => check::run(&args),
+        Command::Synth(args) => synth::run(&args),
+        Command::Eval(args) => eval::run(&args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,48 @@
+//! `fmov eval --scan SCAN --result OUT`
+
+use anyhow::{Context, Result};
+use fmov_core::eval::{EvalOptions, Metrics, evaluate_folder};
+use fmov_core::scan::Scan;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scan with ground truth (gt/poses.json, gt/mesh.ply).
+    #[arg(long)]
+    scan: PathBuf,
+    /// Result folder: poses.json and mesh.ply | mesh.obj | mesh.glb. metrics.json is written there.
+    #[arg(long)]
+    result: PathBuf,
+    /// Surface samples per mesh for the distances.
+    #[arg(long, default_value_t = 100_000)]
+    samples: usize,
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    let scan = Scan::open(&args.scan)?;
+    let options = EvalOptions { samples: args.samples.max(1000), ..EvalOptions::default() };
+    let metrics = evaluate_folder(&scan, &args.result, &options)?;
+    print_table(&metrics);
+    let path = args.result.join("metrics.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&metrics)?).with_context(|| format!("writing {}", path.display()))?;
+    println!("wrote {}", path.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_table(m: &Metrics) {
+    let f = |v: Option<f64>, digits: usize| v.map_or("n/a".to_string(), |v| format!("{v:.digits$}"));
+    println!("frames estimated   {} of {}", m.frames_estimated, m.frames_total);
+    println!("metric             value");
+    println!("hd_rmse_mm         {}", f(m.hd_rmse_mm, 3));
+    println!("hd_pred_to_gt_mm   {}", f(m.hd_pred_to_gt_mm, 3));
+    println!("hd_gt_to_pred_mm   {}", f(m.hd_gt_to_pred_mm, 3));
+    println!("chamfer_mm         {}", f(m.chamfer_mm, 3));
+    println!("ate_rmse_cm        {}", f(m.ate_rmse_cm, 3));
+    println!("auc_ate            {:.3}  (0..10, 10 = perfect)", m.auc_ate);
+    println!("rpe_t_cm           {}", f(m.rpe_t_cm, 3));
+    println!("rpe_r_deg          {}", f(m.rpe_r_deg, 3));
+    for note in &m.notes {
+        println!("note: {note}");
+    }
+}
