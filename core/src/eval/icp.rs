@@ -24,7 +24,9 @@ pub fn scale_aware_icp(source: &[Point3<f64>], target: &SurfaceIndex, init: Simi
         let closest = target.closest_points(&moved);
         let new_rms = rms_distance(&moved, &closest);
         iterations += 1;
-        let Some(next) = umeyama(source, &closest, true) else { break };
+        let Some(next) = umeyama(source, &closest, true).filter(|s| s.scaling().is_finite() && s.scaling() > 0.0) else {
+            break;
+        };
         let converged = (rms - new_rms).abs() <= 1e-7 * new_rms.max(1e-12);
         rms = new_rms;
         if converged {

@@ -31,6 +31,7 @@ impl SurfaceIndex {
                 t.iter().map(|v| (v - c).norm()).fold(0.0, f64::max)
             })
             .fold(0.0, f64::max);
+        // The immutable tree copes with many equal coordinates (the mutable one's buckets overflow).
         Self { tree: ImmutableKdTree::new_from_slice(&centroids), triangles, max_reach }
     }
 
@@ -63,11 +64,30 @@ impl SurfaceIndex {
     }
 }
 
+fn closest_point_on_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> Point3<f64> {
+    let ab = b - a;
+    a + ab * ratio((p - a).dot(&ab), ab.norm_squared()).clamp(0.0, 1.0)
+}
+
+/// n / d, or 0 where a degenerate (zero-length) edge makes d vanish.
+fn ratio(n: f64, d: f64) -> f64 {
+    if d.abs() > 0.0 { n / d } else { 0.0 }
+}
+
 /// Closest point on a triangle (Ericson, Real-Time Collision Detection, 5.1.5).
 pub fn closest_point_on_triangle(p: &Point3<f64>, t: &[Point3<f64>; 3]) -> Point3<f64> {
     let [a, b, c] = *t;
     let ab: Vector3<f64> = b - a;
     let ac = c - a;
+    let longest = ab.norm_squared().max(ac.norm_squared()).max((c - b).norm_squared());
+    if ab.cross(&ac).norm_squared() <= 1e-24 * longest * longest {
+        // Degenerate (a segment or a point): the nearest of the three edges.
+        return [(a, b), (b, c), (c, a)]
+            .iter()
+            .map(|&(u, v)| closest_point_on_segment(p, &u, &v))
+            .min_by(|x, y| (x - p).norm_squared().total_cmp(&(y - p).norm_squared()))
+            .unwrap_or(a);
+    }
     let ap = p - a;
     let d1 = ab.dot(&ap);
     let d2 = ac.dot(&ap);
@@ -82,7 +102,7 @@ pub fn closest_point_on_triangle(p: &Point3<f64>, t: &[Point3<f64>; 3]) -> Point
     }
     let vc = d1 * d4 - d3 * d2;
     if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return a + ab * (d1 / (d1 - d3));
+        return a + ab * ratio(d1, d1 - d3);
     }
     let cp = p - c;
     let d5 = ab.dot(&cp);
@@ -92,11 +112,11 @@ pub fn closest_point_on_triangle(p: &Point3<f64>, t: &[Point3<f64>; 3]) -> Point
     }
     let vb = d5 * d2 - d1 * d6;
     if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return a + ac * (d2 / (d2 - d6));
+        return a + ac * ratio(d2, d2 - d6);
     }
     let va = d3 * d6 - d5 * d4;
     if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+        return b + (c - b) * ratio(d4 - d3, (d4 - d3) + (d5 - d6));
     }
     let denom = va + vb + vc;
     if denom.abs() < 1e-300 {
@@ -114,13 +134,26 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     #[test]
+    fn degenerate_triangles_give_finite_answers() {
+        let p = Point3::new(0.3, 0.2, 0.1);
+        let a = Point3::new(0.0, 0.0, 0.0);
+        let b = Point3::new(1.0, 0.0, 0.0);
+        for t in [[a, a, b], [a, b, b], [b, a, b], [a, a, a]] {
+            let c = closest_point_on_triangle(&p, &t);
+            assert!(c.coords.iter().all(|v| v.is_finite()), "{t:?}");
+        }
+        let c = closest_point_on_triangle(&p, &[a, a, b]);
+        assert!((c - Point3::new(0.3, 0.0, 0.0)).norm() < 1e-12, "{c}");
+    }
+
+    #[test]
     fn distance_to_cube_is_exact() {
         let index = SurfaceIndex::new(&cube());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         for _ in 0..500 {
             let p = Point3::new(rng.random_range(-1.5..1.5), rng.random_range(-1.5..1.5), rng.random_range(-1.5..1.5));
             // Exact distance to the surface of the axis-aligned unit cube.
-            let outside = p.coords.map(|c| (c.abs() - 0.5).max(0.0)).norm();
+            let outside = p.coords.map(|c: f64| (c.abs() - 0.5).max(0.0)).norm();
             let inside = 0.5 - p.coords.amax();
             let expected = if outside > 0.0 { outside } else { inside };
             let got = (index.closest_point(&p) - p).norm();
