@@ -50,11 +50,20 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
         let empty = report.empty_mask_frames();
         if !empty.is_empty() {
-            println!("warning: {} frame(s) have an empty mask (object not visible; training skips them): {}", empty.len(), stems(&report, &empty));
+            println!(
+                "warning: {} frame(s) have an empty mask (object not visible; training skips them): {}",
+                empty.len(),
+                stems(&report, &empty)
+            );
         }
-        let border: Vec<usize> = report.per_frame.iter().enumerate().filter(|(_, f)| f.touches_border).map(|(i, _)| i).collect();
+        let border: Vec<usize> =
+            report.per_frame.iter().enumerate().filter(|(_, f)| f.touches_border).map(|(i, _)| i).collect();
         if !border.is_empty() {
-            println!("warning: the object touches the image border (may be partly out of view) in {} frame(s): {}", border.len(), stems(&report, &border));
+            println!(
+                "warning: the object touches the image border (may be partly out of view) in {} frame(s): {}",
+                border.len(),
+                stems(&report, &border)
+            );
         }
     }
     println!("valid");

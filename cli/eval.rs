@@ -25,7 +25,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let metrics = evaluate_folder(&scan, &args.result, &options)?;
     print_table(&metrics);
     let path = args.result.join("metrics.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&metrics)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&metrics)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     println!("wrote {}", path.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -8,7 +8,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Debug, Parser)]
-#[command(name = "fmov", version, about = "Free-moving object reconstruction and pose estimation from monocular RGB video")]
+#[command(
+    name = "fmov",
+    version,
+    about = "Free-moving object reconstruction and pose estimation from monocular RGB video"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

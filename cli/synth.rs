@@ -57,7 +57,10 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         noise: args.noise,
     };
     let bar = ProgressBar::new(args.frames as u64);
-    bar.set_style(ProgressStyle::with_template("rendering {bar:40} {pos}/{len} frames [{elapsed}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    bar.set_style(
+        ProgressStyle::with_template("rendering {bar:40} {pos}/{len} frames [{elapsed}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
     let summary = synthesize(&mesh, &options, &args.out, args.force, &|done| bar.set_position(done as u64))
         .with_context(|| format!("writing the synthetic scan into {}", args.out.display()))?;
     bar.finish_and_clear();

@@ -176,7 +176,8 @@ mod tests {
 
     #[test]
     fn rows_round_trip_and_camera_centre() {
-        let iso = Isometry3::from_parts(Translation3::new(0.1, 0.2, 0.6), UnitQuaternion::from_euler_angles(0.1, 0.7, -0.3));
+        let iso =
+            Isometry3::from_parts(Translation3::new(0.1, 0.2, 0.6), UnitQuaternion::from_euler_angles(0.1, 0.7, -0.3));
         let back = isometry_from_matrix(&matrix_from_rows(&isometry_to_rows(&iso))).expect("rigid");
         assert!((back.to_homogeneous() - iso.to_homogeneous()).norm() < 1e-12);
         let c = camera_centre_in_object(&iso);

@@ -62,7 +62,11 @@ fn ground_truth_under_a_similarity_scores_perfectly() {
         })
         .collect();
     for (scale, seed) in [(3.7, 0.4), (0.02, -1.3), (1.0, 2.2)] {
-        let sim = Similarity3::from_parts(Translation3::new(seed, -0.5, 1.5), UnitQuaternion::from_euler_angles(seed, 0.9, -seed), scale);
+        let sim = Similarity3::from_parts(
+            Translation3::new(seed, -0.5, 1.5),
+            UnitQuaternion::from_euler_angles(seed, 0.9, -seed),
+            scale,
+        );
         let pred_mesh = gt_mesh.transformed(|p| sim.transform_point(p));
         // Object-to-camera in the result's frame, camera coordinates in the result's units.
         let pred_poses: Vec<Option<Isometry3<f64>>> = gt_poses
@@ -91,4 +95,3 @@ fn ground_truth_under_a_similarity_scores_perfectly() {
         assert!((m.auc_ate - 9.0).abs() < 1e-3, "auc with failures {}", m.auc_ate);
     }
 }
-

@@ -11,11 +11,7 @@ fn main() -> eframe::Result {
         viewport: egui::ViewportBuilder::default().with_inner_size([1024.0, 720.0]),
         ..Default::default()
     };
-    eframe::run_native(
-        "fmov studio",
-        options,
-        Box::new(move |_cc| Ok(Box::new(StudioApp::open(scan_path)))),
-    )
+    eframe::run_native("fmov studio", options, Box::new(move |_cc| Ok(Box::new(StudioApp::open(scan_path)))))
 }
 
 /// The bundled demo scan, relative to the workspace root.

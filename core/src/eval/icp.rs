@@ -15,7 +15,12 @@ pub struct IcpResult {
 
 /// Refines `init` (source -> target) by ICP. Stops when the RMS improves by less than `1e-7` relative,
 /// or after `max_iterations`.
-pub fn scale_aware_icp(source: &[Point3<f64>], target: &SurfaceIndex, init: Similarity3<f64>, max_iterations: usize) -> IcpResult {
+pub fn scale_aware_icp(
+    source: &[Point3<f64>],
+    target: &SurfaceIndex,
+    init: Similarity3<f64>,
+    max_iterations: usize,
+) -> IcpResult {
     let mut transform = init;
     let mut rms = f64::INFINITY;
     let mut iterations = 0;
@@ -24,7 +29,8 @@ pub fn scale_aware_icp(source: &[Point3<f64>], target: &SurfaceIndex, init: Simi
         let closest = target.closest_points(&moved);
         let new_rms = rms_distance(&moved, &closest);
         iterations += 1;
-        let Some(next) = umeyama(source, &closest, true).filter(|s| s.scaling().is_finite() && s.scaling() > 0.0) else {
+        let Some(next) = umeyama(source, &closest, true).filter(|s| s.scaling().is_finite() && s.scaling() > 0.0)
+        else {
             break;
         };
         let converged = (rms - new_rms).abs() <= 1e-7 * new_rms.max(1e-12);

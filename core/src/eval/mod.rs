@@ -96,7 +96,10 @@ pub fn evaluate(
     let mut notes = Vec::new();
     let alignment = align_trajectory(pred_poses, gt_poses);
     if alignment.is_none() {
-        notes.push("trajectory could not be aligned (fewer than 3 estimated frames, or collinear camera centres): AUC_ATE = 0".into());
+        notes.push(
+            "trajectory could not be aligned (fewer than 3 estimated frames, or collinear camera centres): AUC_ATE = 0"
+                .into(),
+        );
     }
     let traj = trajectory_metrics(pred_poses, gt_poses, alignment.as_ref());
     let mesh = match (pred_mesh, gt_mesh) {
@@ -179,7 +182,8 @@ pub fn result_mesh_path(result: &Path) -> Option<PathBuf> {
 
 /// Reads a scan's ground truth and a result folder and scores it.
 pub fn evaluate_folder(scan: &Scan, result: &Path, options: &EvalOptions) -> Result<Metrics, EvalError> {
-    let gt_poses = scan.gt_poses()?.ok_or_else(|| EvalError::NoGroundTruth { path: scan.root.join("gt/poses.json") })?;
+    let gt_poses =
+        scan.gt_poses()?.ok_or_else(|| EvalError::NoGroundTruth { path: scan.root.join("gt/poses.json") })?;
     let gt_mesh = scan.gt_mesh_path().map(|p| TriMesh::load(&p)).transpose()?;
     let poses_path = result.join("poses.json");
     if !poses_path.is_file() {

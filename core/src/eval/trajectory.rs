@@ -35,7 +35,11 @@ pub fn align_trajectory(pred: &[Option<Isometry3<f64>>], gt: &[Isometry3<f64>]) 
 }
 
 /// Metrics for object-to-camera poses `pred` (any scale, `None` = no estimate) against `gt` (metres).
-pub fn trajectory_metrics(pred: &[Option<Isometry3<f64>>], gt: &[Isometry3<f64>], alignment: Option<&Similarity3<f64>>) -> TrajectoryMetrics {
+pub fn trajectory_metrics(
+    pred: &[Option<Isometry3<f64>>],
+    gt: &[Isometry3<f64>],
+    alignment: Option<&Similarity3<f64>>,
+) -> TrajectoryMetrics {
     let frames_total = gt.len();
     let frames_estimated = pred.iter().take(frames_total).filter(|p| p.is_some()).count();
     let Some(s) = alignment else {
@@ -58,14 +62,18 @@ pub fn trajectory_metrics(pred: &[Option<Isometry3<f64>>], gt: &[Isometry3<f64>]
         })
         .collect();
     let errors: Vec<f64> = per_frame_error_cm.iter().flatten().copied().collect();
-    let ate_rmse_cm = (!errors.is_empty()).then(|| (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt());
-    let auc_ate = per_frame_error_cm.iter().map(|e| e.map_or(0.0, |e| (AUC_MAX_CM - e).max(0.0))).sum::<f64>() / frames_total.max(1) as f64;
+    let ate_rmse_cm =
+        (!errors.is_empty()).then(|| (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt());
+    let auc_ate = per_frame_error_cm.iter().map(|e| e.map_or(0.0, |e| (AUC_MAX_CM - e).max(0.0))).sum::<f64>()
+        / frames_total.max(1) as f64;
 
     // RPE (as nope-nerf): camera-to-object poses, the predicted ones mapped by the alignment; relative
     // motion between consecutive frames; error = inv(gt_rel) * pred_rel.
     let (mut sum_t, mut sum_r, mut pairs) = (0.0, 0.0, 0usize);
     for i in 0..frames_total.saturating_sub(1) {
-        let (Some(p0), Some(p1)) = (pred.get(i).copied().flatten(), pred.get(i + 1).copied().flatten()) else { continue };
+        let (Some(p0), Some(p1)) = (pred.get(i).copied().flatten(), pred.get(i + 1).copied().flatten()) else {
+            continue;
+        };
         let (q0, q1) = (similarity_on_pose(s, &p0.inverse()), similarity_on_pose(s, &p1.inverse()));
         let (g0, g1) = (gt[i].inverse(), gt[i + 1].inverse());
         let err = (g0.inverse() * g1).inverse() * (q0.inverse() * q1);

@@ -10,7 +10,14 @@ use std::sync::Arc;
 pub(super) fn read_gltf(path: &Path) -> Result<TriMesh, MeshError> {
     let (document, buffers, images) =
         gltf::import(path).map_err(|e| MeshError::Parse { path: path.to_path_buf(), reason: e.to_string() })?;
-    let mut out = Collector { mesh: TriMesh::default(), uvs: Vec::new(), colors: Vec::new(), all_uvs: true, all_colors: true, texture: None };
+    let mut out = Collector {
+        mesh: TriMesh::default(),
+        uvs: Vec::new(),
+        colors: Vec::new(),
+        all_uvs: true,
+        all_colors: true,
+        texture: None,
+    };
     let scene = document.default_scene().or_else(|| document.scenes().next());
     match scene {
         Some(scene) => {
@@ -81,16 +88,23 @@ fn add_mesh(
             reader.read_positions().ok_or_else(|| parse("a primitive has no POSITION".into()))?.collect();
         let base = out.mesh.positions.len() as u32;
         let count = positions.len();
-        out.mesh.positions.extend(positions.iter().map(|p| {
-            world.transform_point(&Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
-        }));
+        out.mesh.positions.extend(
+            positions
+                .iter()
+                .map(|p| world.transform_point(&Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))),
+        );
         let indices: Vec<u32> = match reader.read_indices() {
             Some(ix) => ix.into_u32().collect(),
             None => (0..count as u32).collect(),
         };
         for (t, tri) in indices.chunks_exact(3).enumerate() {
             if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
-                return Err(MeshError::IndexOutOfRange { path: path.to_path_buf(), triangle: t, index: u64::from(index), count });
+                return Err(MeshError::IndexOutOfRange {
+                    path: path.to_path_buf(),
+                    triangle: t,
+                    index: u64::from(index),
+                    count,
+                });
             }
             out.mesh.triangles.push([base + tri[0], base + tri[1], base + tri[2]]);
         }
@@ -102,13 +116,11 @@ fn add_mesh(
             Some(c) => out.colors.extend(c.into_rgb_u8()),
             None => out.all_colors = false,
         }
-        if out.texture.is_none() {
-            if let Some(info) = primitive.material().pbr_metallic_roughness().base_color_texture() {
-                let source = info.texture().source().index();
-                if let Some(data) = images.get(source) {
-                    out.texture = rgb_image(data).map(Arc::new);
-                }
-            }
+        if out.texture.is_none()
+            && let Some(info) = primitive.material().pbr_metallic_roughness().base_color_texture()
+            && let Some(data) = images.get(info.texture().source().index())
+        {
+            out.texture = rgb_image(data).map(Arc::new);
         }
     }
     Ok(())

@@ -69,7 +69,12 @@ impl TriMesh {
         let count = self.positions.len();
         for (t, tri) in self.triangles.iter().enumerate() {
             if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
-                return Err(MeshError::IndexOutOfRange { path: path.to_path_buf(), triangle: t, index: u64::from(index), count });
+                return Err(MeshError::IndexOutOfRange {
+                    path: path.to_path_buf(),
+                    triangle: t,
+                    index: u64::from(index),
+                    count,
+                });
             }
         }
         if let Some(vertex) = self.positions.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
@@ -183,9 +188,18 @@ pub(crate) mod tests {
             .map(|i| Point3::new(f64::from(i & 1) - 0.5, f64::from((i >> 1) & 1) - 0.5, f64::from((i >> 2) & 1) - 0.5))
             .collect();
         let triangles = vec![
-            [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], // z = -0.5, z = +0.5
-            [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7], // y = -0.5, y = +0.5
-            [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5], // x = -0.5, x = +0.5
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6], // z = -0.5, z = +0.5
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7], // y = -0.5, y = +0.5
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5], // x = -0.5, x = +0.5
         ];
         TriMesh { positions, triangles, ..TriMesh::default() }
     }
@@ -216,7 +230,8 @@ pub(crate) mod tests {
             let back = TriMesh::load(&path).expect("read");
             // Readers may renumber vertices (tobj does): compare triangle corners and their colours.
             assert_eq!(back.triangles.len(), mesh.triangles.len(), "{name}");
-            let (back_colors, colors) = (back.colors.as_ref().expect("colours"), mesh.colors.as_ref().expect("colours"));
+            let (back_colors, colors) =
+                (back.colors.as_ref().expect("colours"), mesh.colors.as_ref().expect("colours"));
             for (tb, tm) in back.triangles.iter().zip(&mesh.triangles) {
                 for (&ib, &im) in tb.iter().zip(tm) {
                     assert!((back.positions[ib as usize] - mesh.positions[im as usize]).norm() < 1e-6, "{name}");
@@ -236,7 +251,8 @@ pub(crate) mod tests {
         std::fs::write(&path, "v 0 0 0\n").expect("write");
         assert!(matches!(TriMesh::load(&path), Err(MeshError::Empty { .. })));
         let ply = dir.path().join("bad.ply");
-        std::fs::write(&ply, "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n").expect("write");
+        std::fs::write(&ply, "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n")
+            .expect("write");
         assert!(TriMesh::load(&ply).is_err());
         assert!(matches!(TriMesh::load(&dir.path().join("m.stl")), Err(MeshError::UnsupportedFormat { .. })));
     }

@@ -29,10 +29,17 @@ pub(super) fn read_obj(path: &Path) -> Result<TriMesh, MeshError> {
         let m = &model.mesh;
         let base = mesh.positions.len() as u32;
         let count = m.positions.len() / 3;
-        mesh.positions.extend(m.positions.chunks_exact(3).map(|p| Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))));
+        mesh.positions.extend(
+            m.positions.chunks_exact(3).map(|p| Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))),
+        );
         for (t, tri) in m.indices.chunks_exact(3).enumerate() {
             if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
-                return Err(MeshError::IndexOutOfRange { path: path.to_path_buf(), triangle: t, index: u64::from(index), count });
+                return Err(MeshError::IndexOutOfRange {
+                    path: path.to_path_buf(),
+                    triangle: t,
+                    index: u64::from(index),
+                    count,
+                });
             }
             mesh.triangles.push([base + tri[0], base + tri[1], base + tri[2]]);
         }
@@ -80,7 +87,16 @@ pub fn write_obj(mesh: &TriMesh, path: &Path) -> Result<(), MeshError> {
             match &mesh.colors {
                 Some(colors) => {
                     let c = colors[i];
-                    writeln!(w, "v {} {} {} {:.6} {:.6} {:.6}", p.x, p.y, p.z, f32::from(c[0]) / 255.0, f32::from(c[1]) / 255.0, f32::from(c[2]) / 255.0)?
+                    writeln!(
+                        w,
+                        "v {} {} {} {:.6} {:.6} {:.6}",
+                        p.x,
+                        p.y,
+                        p.z,
+                        f32::from(c[0]) / 255.0,
+                        f32::from(c[1]) / 255.0,
+                        f32::from(c[2]) / 255.0
+                    )?
                 }
                 None => writeln!(w, "v {} {} {}", p.x, p.y, p.z)?,
             }

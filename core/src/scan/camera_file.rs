@@ -42,12 +42,15 @@ pub fn read_camera(path: &Path) -> Result<Camera, ScanError> {
 }
 
 pub fn write_camera(path: &Path, camera: &Camera) -> Result<(), ScanError> {
-    let mut value = serde_json::to_value(camera.intrinsics).map_err(|e| ScanError::InvalidCamera { path: path.to_path_buf(), reason: e.to_string() })?;
-    if !camera.distortion.is_none() {
-        if let (Some(obj), Ok(serde_json::Value::Object(d))) = (value.as_object_mut(), serde_json::to_value(camera.distortion)) {
-            obj.extend(d);
-        }
+    let mut value = serde_json::to_value(camera.intrinsics)
+        .map_err(|e| ScanError::InvalidCamera { path: path.to_path_buf(), reason: e.to_string() })?;
+    if !camera.distortion.is_none()
+        && let (Some(obj), Ok(serde_json::Value::Object(d))) =
+            (value.as_object_mut(), serde_json::to_value(camera.distortion))
+    {
+        obj.extend(d);
     }
-    let text = serde_json::to_string_pretty(&value).map_err(|e| ScanError::InvalidCamera { path: path.to_path_buf(), reason: e.to_string() })?;
+    let text = serde_json::to_string_pretty(&value)
+        .map_err(|e| ScanError::InvalidCamera { path: path.to_path_buf(), reason: e.to_string() })?;
     std::fs::write(path, text).map_err(ScanError::io(path))
 }

@@ -15,9 +15,15 @@ struct PosesFile {
 /// `null` entries come back as `None`.
 pub fn read_poses(path: &Path) -> Result<Vec<Option<Isometry3<f64>>>, ScanError> {
     let text = std::fs::read_to_string(path).map_err(ScanError::io(path))?;
-    let file: PosesFile = serde_json::from_str(&text).map_err(|e| ScanError::InvalidPoses {
-        path: path.to_path_buf(),
-        reason: format!("{e} (expected {{\"object_to_camera\": [[[r00, r01, r02, tx], ...4 rows], ...]}})"),
+    let file: PosesFile = serde_json::from_str(&text).map_err(|e| {
+        // Python's json module writes NaN / Infinity, which JSON (and serde_json) reject.
+        let non_finite = ["NaN", "Infinity", "1e999"].iter().any(|t| text.contains(t));
+        let reason = if non_finite {
+            format!("a pose holds a non-finite value (NaN or infinity), at {e}; the estimate diverged there")
+        } else {
+            format!("{e} (expected {{\"object_to_camera\": [[[r00, r01, r02, tx], ...4 rows], ...]}})")
+        };
+        ScanError::InvalidPoses { path: path.to_path_buf(), reason }
     })?;
     file.object_to_camera
         .iter()
@@ -51,6 +57,7 @@ pub fn read_complete_poses(path: &Path, frames: usize) -> Result<Vec<Isometry3<f
 
 pub fn write_poses(path: &Path, poses: &[Option<Isometry3<f64>>]) -> Result<(), ScanError> {
     let file = PosesFile { object_to_camera: poses.iter().map(|p| p.as_ref().map(isometry_to_rows)).collect() };
-    let text = serde_json::to_string_pretty(&file).map_err(|e| ScanError::InvalidPoses { path: path.to_path_buf(), reason: e.to_string() })?;
+    let text = serde_json::to_string_pretty(&file)
+        .map_err(|e| ScanError::InvalidPoses { path: path.to_path_buf(), reason: e.to_string() })?;
     std::fs::write(path, text).map_err(ScanError::io(path))
 }

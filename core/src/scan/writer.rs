@@ -19,7 +19,10 @@ impl ScanWriter {
         if camera_path.exists() && !overwrite {
             return Err(ScanError::Io {
                 path: root.to_path_buf(),
-                source: std::io::Error::new(std::io::ErrorKind::AlreadyExists, "already holds a scan; choose another folder or allow overwriting"),
+                source: std::io::Error::new(
+                    std::io::ErrorKind::AlreadyExists,
+                    "already holds a scan; choose another folder or allow overwriting",
+                ),
             });
         }
         for sub in ["frames", "masks", "gt"] {
@@ -71,8 +74,7 @@ where
     [P::Subpixel]: image::EncodableLayout,
     C: std::ops::Deref<Target = [P::Subpixel]>,
 {
-    image.save_with_format(path, image::ImageFormat::Png).map_err(|e| ScanError::Io {
-        path: path.to_path_buf(),
-        source: std::io::Error::other(e.to_string()),
-    })
+    image
+        .save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| ScanError::Io { path: path.to_path_buf(), source: std::io::Error::other(e.to_string()) })
 }

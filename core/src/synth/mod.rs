@@ -45,7 +45,16 @@ pub struct SynthOptions {
 
 impl Default for SynthOptions {
     fn default() -> Self {
-        Self { frames: 100, seed: 0, width: 640, height: 480, focal: 614.0, occluder: false, moving_camera: false, noise: 1.5 }
+        Self {
+            frames: 100,
+            seed: 0,
+            width: 640,
+            height: 480,
+            focal: 614.0,
+            occluder: false,
+            moving_camera: false,
+            noise: 1.5,
+        }
     }
 }
 
@@ -55,7 +64,9 @@ pub enum SynthError {
     InvalidOptions { reason: String },
     #[error("the mesh is degenerate (bounding sphere radius {radius} m); is it in metres?")]
     DegenerateMesh { radius: f64 },
-    #[error("frame {frame}: the object does not fit in a {width} x {height} view at focal {focal}; use a larger image or a smaller focal length")]
+    #[error(
+        "frame {frame}: the object does not fit in a {width} x {height} view at focal {focal}; use a larger image or a smaller focal length"
+    )]
     DoesNotFit { frame: usize, width: u32, height: u32, focal: f64 },
     #[error(transparent)]
     Scan(#[from] ScanError),
@@ -118,7 +129,10 @@ impl<'a> Scene<'a> {
     fn new(mesh: &'a TriMesh, o: &SynthOptions) -> Result<Self, SynthError> {
         if o.frames == 0 || o.width < 16 || o.height < 16 || !(o.focal.is_finite() && o.focal > 0.0) {
             return Err(SynthError::InvalidOptions {
-                reason: format!("frames {} (>= 1), size {} x {} (>= 16), focal {} (> 0)", o.frames, o.width, o.height, o.focal),
+                reason: format!(
+                    "frames {} (>= 1), size {} x {} (>= 16), focal {} (> 0)",
+                    o.frames, o.width, o.height, o.focal
+                ),
             });
         }
         let mut k = Intrinsics::ho3d_like(o.width, o.height);
@@ -127,7 +141,7 @@ impl<'a> Scene<'a> {
         let (lo, hi) = mesh.bounds();
         let centre = Point3::from((lo.coords + hi.coords) * 0.5);
         let radius = mesh.positions.iter().map(|p| (p - centre).norm()).fold(0.0, f64::max);
-        if !(radius > 1e-4) {
+        if radius.is_nan() || radius <= 1e-4 {
             return Err(SynthError::DegenerateMesh { radius });
         }
         let mut rng = ChaCha8Rng::seed_from_u64(o.seed);
@@ -153,7 +167,9 @@ impl<'a> Scene<'a> {
             object_to_world.iter().zip(&camera_to_world).map(|(ow, cw)| cw.inverse() * ow).collect();
         for (frame, pose) in object_to_camera.iter().enumerate() {
             let c = pose.transform_point(&centre);
-            let fits = c.z > radius * 1.5 && (c.x / c.z).abs() + sphere * 1.1 < half_x && (c.y / c.z).abs() + sphere * 1.1 < half_y;
+            let fits = c.z > radius * 1.5
+                && (c.x / c.z).abs() + sphere * 1.1 < half_x
+                && (c.y / c.z).abs() + sphere * 1.1 < half_y;
             if !fits {
                 return Err(SynthError::DoesNotFit { frame, width: o.width, height: o.height, focal: o.focal });
             }
@@ -218,7 +234,14 @@ impl<'a> Scene<'a> {
                 }
                 if colour.is_none() && g.triangle[idx] != u32::MAX {
                     mask.put_pixel(x, y, Luma([255]));
-                    colour = Some(raster::shade(self.mesh, &self.normals, &pose.rotation, g.triangle[idx], g.bary[idx], &dir));
+                    colour = Some(raster::shade(
+                        self.mesh,
+                        &self.normals,
+                        &pose.rotation,
+                        g.triangle[idx],
+                        g.bary[idx],
+                        &dir,
+                    ));
                 }
                 let c = colour.unwrap_or_else(|| self.background.colour(&self.camera_to_world[i], &dir));
                 let noisy = c.map(|v| {

@@ -95,7 +95,11 @@ pub fn head_motion(frames: usize, rng: &mut impl Rng) -> Vec<Isometry3<f64>> {
             let pitch = 2.5_f64.to_radians() * curves[1].at(t) + 0.3_f64.to_radians() * bob.at(t);
             let roll = 2.0_f64.to_radians() * curves[2].at(t);
             let rotation = UnitQuaternion::from_euler_angles(pitch, yaw, roll);
-            let translation = Vector3::new(0.03 * curves[3].at(t), 0.02 * curves[4].at(t) + 0.004 * bob.at(t), 0.03 * curves[5].at(t));
+            let translation = Vector3::new(
+                0.03 * curves[3].at(t),
+                0.02 * curves[4].at(t) + 0.004 * bob.at(t),
+                0.03 * curves[5].at(t),
+            );
             Isometry3::from_parts(Translation3::from(translation), rotation)
         })
         .collect()

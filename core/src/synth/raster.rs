@@ -24,7 +24,13 @@ const NEAR: f64 = 0.01;
 pub fn rasterise(mesh: &TriMesh, object_to_camera: &Isometry3<f64>, k: &Intrinsics) -> GBuffer {
     let (w, h) = (k.width, k.height);
     let n = (w * h) as usize;
-    let mut g = GBuffer { width: w, height: h, depth: vec![f32::INFINITY; n], triangle: vec![u32::MAX; n], bary: vec![[0.0; 2]; n] };
+    let mut g = GBuffer {
+        width: w,
+        height: h,
+        depth: vec![f32::INFINITY; n],
+        triangle: vec![u32::MAX; n],
+        bary: vec![[0.0; 2]; n],
+    };
     let cam: Vec<Point3<f64>> = mesh.positions.iter().map(|p| object_to_camera.transform_point(p)).collect();
     for (t, tri) in mesh.triangles.iter().enumerate() {
         let v = tri.map(|i| cam[i as usize]);
@@ -74,7 +80,14 @@ fn edge(a: (f64, f64), b: (f64, f64), p: (f64, f64)) -> f64 {
 
 /// Shades a rasterised pixel: albedo from the texture (or vertex colours, or grey), Lambert + a weak
 /// specular lobe from a light at the camera.
-pub fn shade(mesh: &TriMesh, normals: &[Vector3<f64>], rotation: &nalgebra::UnitQuaternion<f64>, t: u32, b: [f32; 2], view: &Vector3<f64>) -> [f32; 3] {
+pub fn shade(
+    mesh: &TriMesh,
+    normals: &[Vector3<f64>],
+    rotation: &nalgebra::UnitQuaternion<f64>,
+    t: u32,
+    b: [f32; 2],
+    view: &Vector3<f64>,
+) -> [f32; 3] {
     let tri = mesh.triangles[t as usize];
     let weights = [1.0 - b[0] - b[1], b[0], b[1]];
     let albedo = match (&mesh.texture, &mesh.uvs, &mesh.colors) {
