@@ -193,3 +193,38 @@ fn check_rejects_bad_scans_cleanly() {
     let err = assert_clean_failure(&fmov(&["check", path_str(&out)]));
     assert!(err.contains("000001.png"), "{err}");
 }
+
+#[test]
+fn synth_renders_a_textured_glb() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("s");
+    let glb = assets().join("fixtures/gltf/box.glb");
+    let o = fmov(&[
+        "synth",
+        path_str(&glb),
+        "--out",
+        path_str(&out),
+        "--frames",
+        "3",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--focal",
+        "154",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let frame = image::open(out.join("frames/000000.png")).expect("frame").to_rgb8();
+    let mask = image::open(out.join("masks/000000.png")).expect("mask").to_luma8();
+    // The box's checker texture (yellow and blue squares) is what fills the mask.
+    let object: Vec<[u8; 3]> =
+        frame.pixels().zip(mask.pixels()).filter(|(_, m)| m.0[0] > 127).map(|(p, _)| p.0).collect();
+    assert!(object.len() > 500, "{} object pixels", object.len());
+    let yellow = object
+        .iter()
+        .filter(|p| i32::from(p[0]) > i32::from(p[2]) + 40 && i32::from(p[1]) > i32::from(p[2]) + 40)
+        .count();
+    let blue = object.iter().filter(|p| i32::from(p[2]) > i32::from(p[0]) + 40).count();
+    assert!(yellow > object.len() / 5 && blue > object.len() / 5, "yellow {yellow}, blue {blue} of {}", object.len());
+    assert!(fmov(&["check", path_str(&out)]).status.success());
+}

@@ -241,6 +241,25 @@ pub(crate) mod tests {
         }
     }
 
+    /// `assets/fixtures/gltf/box.glb` (made by trimesh, see the script beside it): an 8 x 6 x 4 cm box
+    /// whose texture has a red corner at u = v = 0, mapped to the corner x = -4 cm, y = +3 cm.
+    #[test]
+    fn glb_with_texture_loads() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/fixtures/gltf/box.glb");
+        let mesh = TriMesh::load(&path).expect("glb");
+        assert_eq!(mesh.triangles.len(), 192);
+        let (lo, hi) = mesh.bounds();
+        assert!((hi - lo - Vector3::new(0.08, 0.06, 0.04)).norm() < 1e-6);
+        let texture = mesh.texture.as_ref().expect("texture");
+        let uvs = mesh.uvs.as_ref().expect("uvs");
+        assert_eq!(texture.dimensions(), (64, 64));
+        let corner =
+            mesh.positions.iter().position(|p| (p.x + 0.04).abs() < 1e-6 && (p.y - 0.03).abs() < 1e-6).expect("corner");
+        let [u, v] = uvs[corner];
+        assert!(u.abs() < 1e-6 && v.abs() < 1e-6, "uv {u} {v}");
+        assert_eq!(texture.get_pixel(0, 0).0, [255, 0, 0]);
+    }
+
     #[test]
     fn bad_meshes_are_rejected_with_the_reason() {
         let dir = tempfile::tempdir().expect("tempdir");
