@@ -146,6 +146,9 @@ fn synth_rejects_bad_input_cleanly() {
     let err =
         assert_clean_failure(&fmov(&["synth", path_str(&mustard_obj()), "--out", path_str(&out), "--frames", "0"]));
     assert!(err.contains("frames"), "{err}");
+    let err =
+        assert_clean_failure(&fmov(&["synth", path_str(&mustard_obj()), "--out", path_str(&out), "--width", "100000"]));
+    assert!(err.contains("100000 x 480"), "{err}");
     let o = fmov(&[
         "synth",
         path_str(&mustard_obj()),

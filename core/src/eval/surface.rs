@@ -161,3 +161,25 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod collapsed_tests {
+    use super::*;
+    use crate::mesh::tests::cube;
+
+    /// A diverged reconstruction can collapse to a point: the index must still answer.
+    #[test]
+    fn collapsed_mesh_is_queryable() {
+        let collapsed = cube().transformed(|_| Point3::new(0.1, 0.2, 0.3));
+        let mut many = collapsed.clone();
+        for _ in 0..10 {
+            let base = many.positions.len() as u32;
+            many.positions.extend(collapsed.positions.iter().copied());
+            many.triangles.extend(collapsed.triangles.iter().map(|t| t.map(|i| i + base)));
+        }
+        let index = SurfaceIndex::new(&many);
+        let d = index.distances(&[Point3::origin()]);
+        let expected: f64 = Point3::new(0.1, 0.2, 0.3).coords.norm();
+        assert!((d[0] - expected).abs() < 1e-12);
+    }
+}

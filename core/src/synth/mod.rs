@@ -26,6 +26,9 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use thiserror::Error;
 
+/// Largest image side `synth` renders (keeps buffers addressable and memory bounded).
+pub const MAX_SIDE: u32 = 8192;
+
 /// Settings of a synthetic scan.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SynthOptions {
@@ -127,11 +130,16 @@ struct Scene<'a> {
 
 impl<'a> Scene<'a> {
     fn new(mesh: &'a TriMesh, o: &SynthOptions) -> Result<Self, SynthError> {
-        if o.frames == 0 || o.width < 16 || o.height < 16 || !(o.focal.is_finite() && o.focal > 0.0) {
+        let size_ok = (16..=MAX_SIDE).contains(&o.width) && (16..=MAX_SIDE).contains(&o.height);
+        if o.frames == 0
+            || !size_ok
+            || !(o.focal.is_finite() && o.focal > 0.0)
+            || !(o.noise.is_finite() && o.noise >= 0.0)
+        {
             return Err(SynthError::InvalidOptions {
                 reason: format!(
-                    "frames {} (>= 1), size {} x {} (>= 16), focal {} (> 0)",
-                    o.frames, o.width, o.height, o.focal
+                    "frames {} (>= 1), size {} x {} (16 to {MAX_SIDE} px a side), focal {} (> 0), noise {} (>= 0)",
+                    o.frames, o.width, o.height, o.focal, o.noise
                 ),
             });
         }
