@@ -183,10 +183,10 @@ impl<'a> Scene<'a> {
             }
         }
         let hands = if o.occluder {
-            vec![
-                Hand::grasp(mesh, &centre, radius, &hold_axis, &mut rng),
-                Hand::grasp(mesh, &centre, radius, &-hold_axis, &mut rng),
-            ]
+            let first = Hand::grasp(mesh, &centre, radius, &hold_axis, &mut rng);
+            // The same person re-grasps: same skin.
+            let second = Hand { skin: first.skin, ..Hand::grasp(mesh, &centre, radius, &-hold_axis, &mut rng) };
+            vec![first, second]
         } else {
             Vec::new()
         };
