@@ -5,7 +5,9 @@
 
 pub mod camera;
 pub mod eval;
+pub mod field;
 pub mod geometry;
 pub mod mesh;
+pub mod render;
 pub mod scan;
 pub mod synth;

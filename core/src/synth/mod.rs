@@ -131,11 +131,10 @@ struct Scene<'a> {
 impl<'a> Scene<'a> {
     fn new(mesh: &'a TriMesh, o: &SynthOptions) -> Result<Self, SynthError> {
         let size_ok = (16..=MAX_SIDE).contains(&o.width) && (16..=MAX_SIDE).contains(&o.height);
-        if o.frames == 0
-            || !size_ok
-            || !(o.focal.is_finite() && o.focal > 0.0)
-            || !(o.noise.is_finite() && o.noise >= 0.0)
-        {
+        let focal_ok = o.focal.is_finite() && o.focal > 0.0;
+        let noise_ok = o.noise.is_finite() && o.noise >= 0.0;
+        let valid = o.frames > 0 && size_ok && focal_ok && noise_ok;
+        if !valid {
             return Err(SynthError::InvalidOptions {
                 reason: format!(
                     "frames {} (>= 1), size {} x {} (16 to {MAX_SIDE} px a side), focal {} (> 0), noise {} (>= 0)",

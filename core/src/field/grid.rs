@@ -1,0 +1,319 @@
+//! A dense voxel grid of learnable values over the cube [-1, 1]^3, read by trilinear interpolation.
+//!
+//! The SDF is such a grid (one channel): its spatial gradient is analytic and *linear* in the voxel
+//! values, so the Eikonal loss and the NeuS cosine term have exact first-order gradients with respect
+//! to the parameters (no double backward). The colour field's features are another grid (several
+//! channels). Vertex-centred: voxel i of an axis sits at -1 + 2 i / (res - 1).
+
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// The eight corners of the cell containing a point, their trilinear weights and the weights'
+/// derivatives with respect to the point (already scaled from cell to world units).
+#[derive(Debug, Clone, Copy)]
+pub struct Cell {
+    /// Flat voxel indices (times `channels` gives the first channel's offset).
+    pub corners: [u32; 8],
+    pub weights: [f32; 8],
+    /// d weight / d x, per corner.
+    pub dweights: [[f32; 3]; 8],
+    /// d^2 weight / (dx_a dx_b) for (a, b) = (0,1), (0,2), (1,2); the diagonal is zero for trilinear.
+    pub ddweights: [[f32; 3]; 8],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Grid {
+    pub res: usize,
+    pub channels: usize,
+    /// `res^3 * channels` values, x fastest, channels innermost.
+    pub data: Vec<f32>,
+}
+
+impl Grid {
+    pub fn new(res: usize, channels: usize, fill: impl Fn([f32; 3]) -> Vec<f32>) -> Self {
+        let res = res.max(2);
+        let mut data = Vec::with_capacity(res * res * res * channels);
+        for k in 0..res {
+            for j in 0..res {
+                for i in 0..res {
+                    let p = [i, j, k].map(|v| -1.0 + 2.0 * v as f32 / (res - 1) as f32);
+                    let values = fill(p);
+                    data.extend((0..channels).map(|c| values.get(c).copied().unwrap_or(0.0)));
+                }
+            }
+        }
+        Self { res, channels, data }
+    }
+
+    pub fn voxel_count(&self) -> usize {
+        self.res * self.res * self.res
+    }
+
+    /// World position of voxel (i, j, k).
+    pub fn voxel_position(&self, flat: usize) -> [f32; 3] {
+        let r = self.res;
+        let (i, j, k) = (flat % r, (flat / r) % r, flat / (r * r));
+        [i, j, k].map(|v| -1.0 + 2.0 * v as f32 / (r - 1) as f32)
+    }
+
+    /// Size of a cell in world units.
+    pub fn cell_size(&self) -> f32 {
+        2.0 / (self.res - 1) as f32
+    }
+
+    /// The cell of `x` (clamped into the cube).
+    pub fn cell(&self, x: &Vector3<f32>) -> Cell {
+        let r = self.res;
+        let scale = (r - 1) as f32 / 2.0;
+        let mut base = [0usize; 3];
+        let mut f = [0f32; 3];
+        for a in 0..3 {
+            let u = ((x[a] + 1.0) * scale).clamp(0.0, (r - 1) as f32);
+            let i = (u.floor() as usize).min(r - 2);
+            base[a] = i;
+            f[a] = u - i as f32;
+        }
+        let mut cell = Cell { corners: [0; 8], weights: [0.0; 8], dweights: [[0.0; 3]; 8], ddweights: [[0.0; 3]; 8] };
+        for c in 0..8 {
+            let bit = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+            let idx = (base[0] + bit[0]) + r * ((base[1] + bit[1]) + r * (base[2] + bit[2]));
+            cell.corners[c] = idx as u32;
+            // Per axis: weight (1 - f) or f, derivative -1 or +1 (per cell unit).
+            let w = [0, 1, 2].map(|a| if bit[a] == 1 { f[a] } else { 1.0 - f[a] });
+            let s = [0, 1, 2].map(|a| if bit[a] == 1 { scale } else { -scale });
+            cell.weights[c] = w[0] * w[1] * w[2];
+            cell.dweights[c] = [s[0] * w[1] * w[2], w[0] * s[1] * w[2], w[0] * w[1] * s[2]];
+            cell.ddweights[c] = [s[0] * s[1] * w[2], s[0] * w[1] * s[2], w[0] * s[1] * s[2]];
+        }
+        cell
+    }
+
+    /// Interpolated value of channel `ch`.
+    #[inline]
+    pub fn value(&self, cell: &Cell, ch: usize) -> f32 {
+        let mut v = 0.0;
+        for c in 0..8 {
+            v += cell.weights[c] * self.data[cell.corners[c] as usize * self.channels + ch];
+        }
+        v
+    }
+
+    /// Spatial gradient of channel `ch`.
+    #[inline]
+    pub fn gradient(&self, cell: &Cell, ch: usize) -> Vector3<f32> {
+        let mut g = Vector3::zeros();
+        for c in 0..8 {
+            let v = self.data[cell.corners[c] as usize * self.channels + ch];
+            g += Vector3::from(cell.dweights[c]) * v;
+        }
+        g
+    }
+
+    /// Hessian of channel `ch` (symmetric, zero diagonal within a cell).
+    pub fn hessian(&self, cell: &Cell, ch: usize) -> Matrix3<f32> {
+        let mut h = [0f32; 3];
+        for c in 0..8 {
+            let v = self.data[cell.corners[c] as usize * self.channels + ch];
+            for (hk, d) in h.iter_mut().zip(cell.ddweights[c]) {
+                *hk += d * v;
+            }
+        }
+        Matrix3::new(0.0, h[0], h[1], h[0], 0.0, h[2], h[1], h[2], 0.0)
+    }
+
+    /// All channels interpolated into `out`.
+    #[inline]
+    pub fn values(&self, cell: &Cell, out: &mut [f32]) {
+        out.iter_mut().for_each(|o| *o = 0.0);
+        for c in 0..8 {
+            let base = cell.corners[c] as usize * self.channels;
+            let w = cell.weights[c];
+            for (o, v) in out.iter_mut().zip(&self.data[base..base + self.channels]) {
+                *o += w * v;
+            }
+        }
+    }
+}
+
+/// Accumulates d loss / d voxel values for one grid. One per worker thread; the trainer sums them over
+/// the voxels they touched.
+#[derive(Debug, Clone)]
+pub struct GridGrad {
+    pub channels: usize,
+    pub grad: Vec<f32>,
+    /// Voxels written since the last `clear`, each once.
+    pub touched: Vec<u32>,
+    stamp: Vec<bool>,
+}
+
+impl GridGrad {
+    pub fn new(grid: &Grid) -> Self {
+        Self {
+            channels: grid.channels,
+            grad: vec![0.0; grid.data.len()],
+            touched: Vec::new(),
+            stamp: vec![false; grid.voxel_count()],
+        }
+    }
+
+    #[inline]
+    fn touch(&mut self, voxel: u32) {
+        let s = &mut self.stamp[voxel as usize];
+        if !*s {
+            *s = true;
+            self.touched.push(voxel);
+        }
+    }
+
+    /// Backward of [`Grid::value`] and [`Grid::gradient`] of channel `ch`: `d_value` = dL/dvalue,
+    /// `d_grad` = dL/d(spatial gradient).
+    #[inline]
+    pub fn add_value_and_gradient(&mut self, cell: &Cell, ch: usize, d_value: f32, d_grad: &Vector3<f32>) {
+        for c in 0..8 {
+            let dw = cell.dweights[c];
+            let g = d_value * cell.weights[c] + d_grad.x * dw[0] + d_grad.y * dw[1] + d_grad.z * dw[2];
+            let v = cell.corners[c];
+            self.touch(v);
+            self.grad[v as usize * self.channels + ch] += g;
+        }
+    }
+
+    /// Backward of [`Grid::values`]: `d_values` = dL/dvalues (all channels).
+    #[inline]
+    pub fn add_values(&mut self, cell: &Cell, d_values: &[f32]) {
+        for c in 0..8 {
+            let v = cell.corners[c];
+            self.touch(v);
+            let base = v as usize * self.channels;
+            let w = cell.weights[c];
+            for (g, d) in self.grad[base..base + self.channels].iter_mut().zip(d_values) {
+                *g += w * d;
+            }
+        }
+    }
+
+    /// Resets the touched entries to zero.
+    pub fn clear(&mut self) {
+        for &v in &self.touched {
+            let base = v as usize * self.channels;
+            self.grad[base..base + self.channels].iter_mut().for_each(|g| *g = 0.0);
+            self.stamp[v as usize] = false;
+        }
+        self.touched.clear();
+    }
+}
+
+/// Spatial derivative of the interpolated features: d/dx sum_k w_k v_k(x) (for pose gradients).
+pub fn values_spatial_grad(grid: &Grid, cell: &Cell, d_values: &[f32]) -> Vector3<f32> {
+    let mut g = Vector3::zeros();
+    for c in 0..8 {
+        let base = cell.corners[c] as usize * grid.channels;
+        let dot: f32 = grid.data[base..base + grid.channels].iter().zip(d_values).map(|(v, d)| v * d).sum();
+        g += Vector3::from(cell.dweights[c]) * dot;
+    }
+    g
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random_grid(res: usize, channels: usize, seed: u64) -> Grid {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut g = Grid::new(res, channels, |_| vec![0.0; channels]);
+        g.data.iter_mut().for_each(|v| *v = rng.random_range(-1.0..1.0));
+        g
+    }
+
+    fn random_point(rng: &mut impl Rng) -> Vector3<f32> {
+        Vector3::new(rng.random_range(-0.95..0.95), rng.random_range(-0.95..0.95), rng.random_range(-0.95..0.95))
+    }
+
+    #[test]
+    fn reproduces_a_linear_function_exactly() {
+        let g = Grid::new(9, 1, |p| vec![0.3 * p[0] - 0.7 * p[1] + 0.2 * p[2] + 0.1]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..100 {
+            let x = random_point(&mut rng);
+            let cell = g.cell(&x);
+            assert!((g.value(&cell, 0) - (0.3 * x.x - 0.7 * x.y + 0.2 * x.z + 0.1)).abs() < 1e-5);
+            assert!((g.gradient(&cell, 0) - Vector3::new(0.3, -0.7, 0.2)).norm() < 1e-4);
+        }
+    }
+
+    /// Spatial gradient and Hessian against central differences of the interpolant (inside a cell).
+    #[test]
+    fn spatial_derivatives_match_finite_differences() {
+        let g = random_grid(7, 1, 2);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let h = 1e-3_f32;
+        for _ in 0..50 {
+            let x = random_point(&mut rng);
+            let cell = g.cell(&x);
+            // Stay away from cell faces, where the interpolant has kinks.
+            let u = (x.add_scalar(1.0)) * ((g.res - 1) as f32 / 2.0);
+            if u.iter().any(|v| (v - v.round()).abs() < 0.05) {
+                continue;
+            }
+            let grad = g.gradient(&cell, 0);
+            let hess = g.hessian(&cell, 0);
+            for a in 0..3 {
+                let e = Vector3::ith(a, h);
+                let fd = (g.value(&g.cell(&(x + e)), 0) - g.value(&g.cell(&(x - e)), 0)) / (2.0 * h);
+                assert!((fd - grad[a]).abs() < 2e-2 * (1.0 + fd.abs()), "axis {a}: {fd} vs {}", grad[a]);
+                let fd_grad = (g.gradient(&g.cell(&(x + e)), 0) - g.gradient(&g.cell(&(x - e)), 0)) / (2.0 * h);
+                for b in 0..3 {
+                    assert!((fd_grad[b] - hess[(a, b)]).abs() < 2e-2 * (1.0 + fd_grad[b].abs()), "H[{a},{b}]");
+                }
+            }
+        }
+    }
+
+    /// Parameter gradients of L = a * value + b . gradient + c . values against finite differences.
+    #[test]
+    fn parameter_gradients_match_finite_differences() {
+        let mut g = random_grid(5, 3, 4);
+        let x = Vector3::new(0.13, -0.41, 0.27);
+        let (a, b, c) = (0.7_f32, Vector3::new(-0.3_f32, 0.5, 0.9), [0.2_f32, -1.1, 0.4]);
+        let loss = |g: &Grid| {
+            let cell = g.cell(&x);
+            let mut vals = [0.0; 3];
+            g.values(&cell, &mut vals);
+            f64::from(a * g.value(&cell, 0) + b.dot(&g.gradient(&cell, 0)))
+                + vals.iter().zip(c).map(|(v, w)| f64::from(v * w)).sum::<f64>()
+        };
+        let mut grad = GridGrad::new(&g);
+        let cell = g.cell(&x);
+        grad.add_value_and_gradient(&cell, 0, a, &b);
+        grad.add_values(&cell, &c);
+        assert_eq!(grad.touched.len(), 8);
+        for &v in &grad.touched.clone() {
+            for ch in 0..3 {
+                let i = v as usize * 3 + ch;
+                let orig = g.data[i];
+                g.data[i] = orig + 1e-2;
+                let up = loss(&g);
+                g.data[i] = orig - 1e-2;
+                let down = loss(&g);
+                g.data[i] = orig;
+                let fd = (up - down) / 2e-2;
+                assert!((fd - f64::from(grad.grad[i])).abs() < 1e-3, "voxel {v} ch {ch}: {fd} vs {}", grad.grad[i]);
+            }
+        }
+        // Spatial derivative of the feature term, against finite differences in x.
+        let sg = values_spatial_grad(&g, &cell, &c);
+        let feat = |x: Vector3<f32>| {
+            let mut vals = [0.0; 3];
+            g.values(&g.cell(&x), &mut vals);
+            vals.iter().zip(c).map(|(v, w)| v * w).sum::<f32>()
+        };
+        for axis in 0..3 {
+            let e = Vector3::ith(axis, 1e-3);
+            let fd = (feat(x + e) - feat(x - e)) / 2e-3;
+            assert!((fd - sg[axis]).abs() < 1e-2, "{fd} vs {}", sg[axis]);
+        }
+        grad.clear();
+        assert!(grad.grad.iter().all(|v| *v == 0.0) && grad.touched.is_empty());
+    }
+}
