@@ -11,3 +11,4 @@ pub mod mesh;
 pub mod render;
 pub mod scan;
 pub mod synth;
+pub mod train;

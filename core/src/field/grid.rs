@@ -192,6 +192,18 @@ impl GridGrad {
         }
     }
 
+    /// Adds another accumulator's gradients (the per-thread reduction).
+    pub fn merge_from(&mut self, other: &GridGrad) {
+        let ch = self.channels;
+        for &v in &other.touched {
+            self.touch(v);
+            let base = v as usize * ch;
+            for i in base..base + ch {
+                self.grad[i] += other.grad[i];
+            }
+        }
+    }
+
     /// Resets the touched entries to zero.
     pub fn clear(&mut self) {
         for &v in &self.touched {

@@ -1,5 +1,6 @@
 //! Triangle meshes: the in-memory form, surface sampling, and reading/writing OBJ, PLY and glTF/GLB.
 
+pub mod extract;
 mod gltf_io;
 mod obj_io;
 mod ply_io;

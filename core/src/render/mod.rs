@@ -1,3 +1,6 @@
-//! Differentiable rendering of the fields: rays, samplers and NeuS compositing.
+//! Differentiable rendering of the fields: ray bounds, empty-space skipping, hierarchical sampling and
+//! NeuS compositing.
 
 pub mod neus;
+pub mod occupancy;
+pub mod sampler;

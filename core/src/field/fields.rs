@@ -1,0 +1,117 @@
+//! The scene's fields in the normalised object frame (object inside the unit sphere):
+//! SDF = a one-channel voxel grid; colour = a feature grid + a tiny MLP of (features, normal, view).
+
+use super::grid::{Cell, Grid};
+use super::mlp::{Mlp, MlpScratch};
+use nalgebra::Vector3;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// Sizes of the fields.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct FieldConfig {
+    /// SDF grid resolution at the start of coarse-to-fine training.
+    pub sdf_res: usize,
+    pub colour_res: usize,
+    pub colour_features: usize,
+    pub colour_hidden: usize,
+    /// Radius of the initial sphere.
+    pub init_radius: f32,
+}
+
+impl Default for FieldConfig {
+    fn default() -> Self {
+        Self { sdf_res: 64, colour_res: 64, colour_features: 8, colour_hidden: 32, init_radius: 0.5 }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Fields {
+    pub sdf: Grid,
+    pub colour: Grid,
+    pub mlp: Mlp,
+    /// NeuS sharpness: inv_s = exp(10 * variance).
+    pub variance: f32,
+}
+
+/// Input width of the colour MLP: features, normal, view direction.
+pub fn colour_input_size(features: usize) -> usize {
+    features + 6
+}
+
+impl Fields {
+    /// A sphere SDF, zero colour features, a fresh colour MLP.
+    pub fn new(config: &FieldConfig, rng: &mut impl Rng) -> Self {
+        let r = config.init_radius;
+        let sdf = Grid::new(config.sdf_res, 1, |p| vec![(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - r]);
+        let colour = Grid::new(config.colour_res, config.colour_features, |_| vec![0.0; config.colour_features]);
+        let mlp = Mlp::new(&[colour_input_size(config.colour_features), config.colour_hidden, 3], 0.0, rng);
+        Self { sdf, colour, mlp, variance: 0.3 }
+    }
+
+    pub fn inv_s(&self) -> f32 {
+        (10.0 * self.variance).exp().min(1.0e4)
+    }
+
+    /// SDF value only (for coarse sampling, occupancy and meshing).
+    #[inline]
+    pub fn sdf_at(&self, x: &Vector3<f32>) -> f32 {
+        self.sdf.value(&self.sdf.cell(x), 0)
+    }
+
+    /// Resamples the SDF grid at a new resolution (coarse-to-fine).
+    pub fn upsample_sdf(&mut self, res: usize) {
+        let old = self.sdf.clone();
+        self.sdf = Grid::new(res, 1, |p| vec![old.value(&old.cell(&Vector3::from(p)), 0)]);
+    }
+
+    pub fn upsample_colour(&mut self, res: usize) {
+        let old = self.colour.clone();
+        let ch = old.channels;
+        self.colour = Grid::new(res, ch, |p| {
+            let mut v = vec![0.0; ch];
+            old.values(&old.cell(&Vector3::from(p)), &mut v);
+            v
+        });
+    }
+}
+
+/// Everything the forward pass computes at one sample, kept for its backward pass.
+#[derive(Debug, Clone)]
+pub struct PointEval {
+    pub sdf_cell: Cell,
+    pub colour_cell: Cell,
+    pub sdf: f32,
+    pub gradient: Vector3<f32>,
+    pub rgb: [f32; 3],
+}
+
+/// Per-thread buffers for colour evaluation.
+#[derive(Debug, Clone)]
+pub struct EvalScratch {
+    pub input: Vec<f32>,
+    pub mlp: MlpScratch,
+}
+
+impl EvalScratch {
+    pub fn new(fields: &Fields) -> Self {
+        Self { input: vec![0.0; fields.mlp.input_size()], mlp: fields.mlp.scratch() }
+    }
+}
+
+impl Fields {
+    /// SDF, its gradient and colour at `x` seen along `view`. Leaves the MLP activations in `scratch`.
+    pub fn eval(&self, x: &Vector3<f32>, view: &Vector3<f32>, scratch: &mut EvalScratch) -> PointEval {
+        let sdf_cell = self.sdf.cell(x);
+        let sdf = self.sdf.value(&sdf_cell, 0);
+        let gradient = self.sdf.gradient(&sdf_cell, 0);
+        let colour_cell = self.colour.cell(x);
+        let f = self.colour.channels;
+        self.colour.values(&colour_cell, &mut scratch.input[..f]);
+        let n = gradient / gradient.norm().max(1e-6);
+        scratch.input[f..f + 3].copy_from_slice(n.as_slice());
+        scratch.input[f + 3..f + 6].copy_from_slice(view.as_slice());
+        let out = self.mlp.forward(&scratch.input, &mut scratch.mlp);
+        PointEval { sdf_cell, colour_cell, sdf, gradient, rgb: [out[0], out[1], out[2]] }
+    }
+}

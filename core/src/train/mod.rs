@@ -1,0 +1,5 @@
+//! Optimisation: training data, Adam and its schedule, and the trainer (`step() -> StepStats`).
+
+pub mod adam;
+pub mod data;
+pub mod trainer;

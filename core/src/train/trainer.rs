@@ -1,0 +1,434 @@
+//! The optimiser as a plain struct: `Trainer::step()` renders a batch of rays, back-propagates the
+//! losses by hand and applies Adam; it returns the step's statistics. Poses are fixed here (known-pose
+//! reconstruction); the ray frames are the only place they enter.
+
+use super::adam::{Adam, Schedule};
+use super::data::{RayFrame, TrainData};
+use crate::field::fields::{EvalScratch, FieldConfig, Fields, PointEval};
+use crate::field::grid::GridGrad;
+use crate::field::mlp::MlpScratch;
+use crate::render::neus::{Sample, SampleGrad, SampleState, composite, composite_backward};
+use crate::render::occupancy::{Occupancy, sphere_bounds};
+use crate::render::sampler::{SamplerConfig, SamplerScratch, sample_ray};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// Optimisation settings (the presets fill these).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub steps: usize,
+    pub rays_per_step: usize,
+    pub samples_per_ray: usize,
+    pub fields: FieldConfig,
+    /// (step, SDF resolution, colour resolution): coarse-to-fine upsampling.
+    pub upsample: Vec<(usize, usize, usize)>,
+    pub lr_sdf: f32,
+    pub lr_colour: f32,
+    pub lr_mlp: f32,
+    pub lr_variance: f32,
+    pub warmup_steps: usize,
+    pub weight_eikonal: f32,
+    pub weight_mask: f32,
+    /// Fraction of rays drawn anywhere in the image instead of near the object.
+    pub background_rays: f32,
+    pub occupancy_every: usize,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            steps: 3000,
+            rays_per_step: 1024,
+            samples_per_ray: 32,
+            fields: FieldConfig::default(),
+            upsample: vec![(1000, 128, 96), (2000, 192, 128)],
+            lr_sdf: 5e-3,
+            lr_colour: 2e-2,
+            lr_mlp: 5e-3,
+            lr_variance: 1e-3,
+            warmup_steps: 100,
+            weight_eikonal: 0.1,
+            weight_mask: 5.0,
+            background_rays: 0.1,
+            occupancy_every: 16,
+            seed: 0,
+        }
+    }
+}
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct StepStats {
+    pub step: usize,
+    pub loss: f32,
+    pub colour_l1: f32,
+    pub mask_bce: f32,
+    pub eikonal: f32,
+    pub inv_s: f32,
+    pub rays: usize,
+    pub samples: usize,
+    pub occupied: f32,
+    pub lr_factor: f32,
+}
+
+impl StepStats {
+    pub fn is_finite(&self) -> bool {
+        self.loss.is_finite() && self.inv_s.is_finite()
+    }
+}
+
+/// A ray to render: where it comes from and what it should see.
+#[derive(Debug, Clone, Copy)]
+struct RayJob {
+    origin: Vector3<f32>,
+    dir: Vector3<f32>,
+    rgb: [f32; 3],
+    inside_mask: bool,
+    seed: u64,
+}
+
+/// Per-thread state: gradient accumulators and scratch buffers.
+#[derive(Debug, Clone)]
+struct Worker {
+    sdf_grad: GridGrad,
+    colour_grad: GridGrad,
+    mlp_grad: Vec<f32>,
+    d_variance: f32,
+    colour_l1: f64,
+    mask_bce: f64,
+    eikonal: f64,
+    samples: usize,
+    eval: EvalScratch,
+    mlp_scratch: Vec<MlpScratch>,
+    sampler: SamplerScratch,
+    t: Vec<f32>,
+    delta: Vec<f32>,
+    points: Vec<PointEval>,
+    neus: Vec<Sample>,
+    states: Vec<SampleState>,
+    grads: Vec<SampleGrad>,
+    d_input: Vec<f32>,
+}
+
+impl Worker {
+    fn new(fields: &Fields, samples: usize) -> Self {
+        Self {
+            sdf_grad: GridGrad::new(&fields.sdf),
+            colour_grad: GridGrad::new(&fields.colour),
+            mlp_grad: vec![0.0; fields.mlp.params.len()],
+            d_variance: 0.0,
+            colour_l1: 0.0,
+            mask_bce: 0.0,
+            eikonal: 0.0,
+            samples: 0,
+            eval: EvalScratch::new(fields),
+            mlp_scratch: vec![fields.mlp.scratch(); samples],
+            sampler: SamplerScratch::default(),
+            t: Vec::with_capacity(samples),
+            delta: Vec::with_capacity(samples),
+            points: Vec::with_capacity(samples),
+            neus: Vec::with_capacity(samples),
+            states: vec![SampleState::default(); samples],
+            grads: vec![SampleGrad::default(); samples],
+            d_input: vec![0.0; fields.mlp.input_size()],
+        }
+    }
+
+    fn reset(&mut self) {
+        self.sdf_grad.clear();
+        self.colour_grad.clear();
+        self.mlp_grad.iter_mut().for_each(|g| *g = 0.0);
+        self.d_variance = 0.0;
+        self.colour_l1 = 0.0;
+        self.mask_bce = 0.0;
+        self.eikonal = 0.0;
+        self.samples = 0;
+    }
+}
+
+/// Loss weights normalised per ray / per sample for this batch.
+#[derive(Debug, Clone, Copy)]
+struct Scales {
+    colour: f32,
+    mask: f32,
+    eikonal: f32,
+}
+
+pub struct Trainer {
+    pub config: TrainConfig,
+    pub fields: Fields,
+    data: Arc<TrainData>,
+    frames: Vec<RayFrame>,
+    occupancy: Occupancy,
+    adam_sdf: Adam,
+    adam_colour: Adam,
+    adam_mlp: Adam,
+    adam_variance: Adam,
+    workers: Vec<Worker>,
+    rng: ChaCha8Rng,
+    pub step: usize,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer").field("step", &self.step).field("config", &self.config).finish_non_exhaustive()
+    }
+}
+
+impl Trainer {
+    /// `frames[i]` is frame i's camera in the normalised object frame.
+    pub fn new(config: TrainConfig, data: Arc<TrainData>, frames: Vec<RayFrame>) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let fields = Fields::new(&config.fields, &mut rng);
+        let mut t = Self {
+            occupancy: Occupancy::from_sdf(&fields.sdf, 0.2),
+            adam_sdf: Adam::new(fields.sdf.data.len()),
+            adam_colour: Adam::new(fields.colour.data.len()),
+            adam_mlp: Adam::new(fields.mlp.params.len()),
+            adam_variance: Adam::new(1),
+            workers: Vec::new(),
+            fields,
+            data,
+            frames,
+            rng,
+            step: 0,
+            config,
+        };
+        t.rebuild_workers();
+        t
+    }
+
+    fn rebuild_workers(&mut self) {
+        let n = rayon::current_num_threads().max(1);
+        self.workers = (0..n).map(|_| Worker::new(&self.fields, self.config.samples_per_ray)).collect();
+    }
+
+    pub fn schedule(&self) -> Schedule {
+        Schedule { warmup_steps: self.config.warmup_steps, total_steps: self.config.steps, alpha: 0.05 }
+    }
+
+    fn occupancy_band(&self) -> f32 {
+        (3.0 * self.fields.sdf.cell_size()).max(8.0 / self.fields.inv_s()).min(0.3)
+    }
+
+    /// One optimisation step.
+    pub fn step(&mut self) -> StepStats {
+        for &(at, sdf_res, colour_res) in &self.config.upsample.clone() {
+            if self.step == at {
+                self.fields.upsample_sdf(sdf_res);
+                self.fields.upsample_colour(colour_res);
+                self.adam_sdf = Adam::new(self.fields.sdf.data.len());
+                self.adam_colour = Adam::new(self.fields.colour.data.len());
+                self.rebuild_workers();
+            }
+        }
+        if self.step % self.config.occupancy_every.max(1) == 0 {
+            self.occupancy = Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band());
+        }
+        let jobs = self.draw_rays();
+        let inside = jobs.iter().filter(|j| j.inside_mask).count().max(1);
+        let n = jobs.len().max(1);
+        let scales = Scales {
+            colour: 1.0 / inside as f32,
+            mask: self.config.weight_mask / n as f32,
+            eikonal: self.config.weight_eikonal / (n * self.config.samples_per_ray) as f32,
+        };
+        let sampler = SamplerConfig {
+            step: self.fields.sdf.cell_size() * 0.5,
+            samples: self.config.samples_per_ray,
+            coarse_inv_s: self.fields.inv_s().max(32.0),
+        };
+        let chunk = jobs.len().div_ceil(self.workers.len());
+        let (fields, occupancy) = (&self.fields, &self.occupancy);
+        self.workers.par_iter_mut().zip(jobs.par_chunks(chunk.max(1))).for_each(|(w, jobs)| {
+            w.reset();
+            for job in jobs {
+                render_and_backprop(fields, occupancy, &sampler, job, &scales, w);
+            }
+        });
+        // Workers beyond the number of chunks did not run: clear them too.
+        let used = jobs.len().div_ceil(chunk.max(1));
+        for w in &mut self.workers[used..] {
+            w.reset();
+        }
+        let stats = self.apply_gradients(inside, n);
+        self.step += 1;
+        stats
+    }
+
+    fn draw_rays(&mut self) -> Vec<RayJob> {
+        let data = &self.data;
+        let (w, h) = (data.camera.intrinsics.width as usize, data.camera.intrinsics.height as usize);
+        (0..self.config.rays_per_step)
+            .map(|_| {
+                let f = data.usable[self.rng.random_range(0..data.usable.len())];
+                let frame = &data.frames[f];
+                let pixel = if self.rng.random::<f32>() < self.config.background_rays || frame.near_pixels.is_empty() {
+                    self.rng.random_range(0..w * h)
+                } else {
+                    frame.near_pixels[self.rng.random_range(0..frame.near_pixels.len())] as usize
+                };
+                let rf = &self.frames[f];
+                let rgb = frame.rgb[pixel].map(|c| f32::from(c) / 255.0);
+                RayJob {
+                    origin: rf.origin,
+                    dir: rf.camera_to_object * data.directions[pixel],
+                    rgb,
+                    inside_mask: frame.mask[pixel],
+                    seed: self.rng.random(),
+                }
+            })
+            .collect()
+    }
+
+    fn apply_gradients(&mut self, inside: usize, rays: usize) -> StepStats {
+        let f = self.schedule().factor(self.step);
+        let (first, rest) = self.workers.split_at_mut(1);
+        let master = &mut first[0];
+        for w in rest.iter() {
+            master.sdf_grad.merge_from(&w.sdf_grad);
+            master.colour_grad.merge_from(&w.colour_grad);
+            for (a, b) in master.mlp_grad.iter_mut().zip(&w.mlp_grad) {
+                *a += b;
+            }
+            master.d_variance += w.d_variance;
+            master.colour_l1 += w.colour_l1;
+            master.mask_bce += w.mask_bce;
+            master.eikonal += w.eikonal;
+            master.samples += w.samples;
+        }
+        let c = &self.config;
+        self.adam_sdf.update_rows(
+            &mut self.fields.sdf.data,
+            &master.sdf_grad.grad,
+            &master.sdf_grad.touched,
+            1,
+            c.lr_sdf * f,
+        );
+        let ch = self.fields.colour.channels;
+        self.adam_colour.update_rows(
+            &mut self.fields.colour.data,
+            &master.colour_grad.grad,
+            &master.colour_grad.touched,
+            ch,
+            c.lr_colour * f,
+        );
+        self.adam_mlp.update(&mut self.fields.mlp.params, &master.mlp_grad, c.lr_mlp * f);
+        let mut variance = [self.fields.variance];
+        self.adam_variance.update(&mut variance, &[master.d_variance], c.lr_variance * f);
+        self.fields.variance = variance[0];
+        let colour_l1 = (master.colour_l1 / inside as f64) as f32;
+        let mask_bce = (master.mask_bce / rays as f64) as f32;
+        let eikonal = (master.eikonal / master.samples.max(1) as f64) as f32;
+        StepStats {
+            step: self.step,
+            loss: colour_l1 + c.weight_mask * mask_bce + c.weight_eikonal * eikonal,
+            colour_l1,
+            mask_bce,
+            eikonal,
+            inv_s: self.fields.inv_s(),
+            rays,
+            samples: master.samples,
+            occupied: self.occupancy.fraction(),
+            lr_factor: f,
+        }
+    }
+}
+
+/// Renders one ray, adds its losses and back-propagates them into the worker's accumulators.
+fn render_and_backprop(
+    fields: &Fields,
+    occupancy: &Occupancy,
+    sampler: &SamplerConfig,
+    job: &RayJob,
+    scales: &Scales,
+    w: &mut Worker,
+) {
+    let target_opacity = if job.inside_mask { 1.0 } else { 0.0 };
+    let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
+    let hit = sphere_bounds(&job.origin, &job.dir, 1.0).is_some_and(|bounds| {
+        sample_ray(
+            fields,
+            occupancy,
+            &job.origin,
+            &job.dir,
+            bounds,
+            sampler,
+            &mut rng,
+            &mut w.sampler,
+            &mut w.t,
+            &mut w.delta,
+        )
+    });
+    if !hit {
+        // Nothing to render: opacity 0. Right outside the mask; inside it there is no gradient to give.
+        w.mask_bce += f64::from(bce(0.0, target_opacity));
+        return;
+    }
+    let k = w.t.len();
+    w.points.clear();
+    w.neus.clear();
+    for i in 0..k {
+        let x = job.origin + job.dir * w.t[i];
+        let p = fields.eval(&x, &job.dir, &mut w.eval);
+        std::mem::swap(&mut w.mlp_scratch[i], &mut w.eval.mlp);
+        w.neus.push(Sample { sdf: p.sdf, cos: job.dir.dot(&p.gradient), delta: w.delta[i], rgb: p.rgb });
+        w.points.push(p);
+    }
+    w.samples += k;
+    let inv_s = fields.inv_s();
+    let anneal = 1.0;
+    let out = composite(&w.neus, inv_s, anneal, &mut w.states[..k]);
+
+    // Losses and their gradients with respect to the ray's colour and opacity.
+    let mut d_rgb = [0.0; 3];
+    if job.inside_mask {
+        let mut l1 = 0.0;
+        for c in 0..3 {
+            let e = out.rgb[c] - job.rgb[c];
+            l1 += e.abs() / 3.0;
+            d_rgb[c] = e.signum() / 3.0 * scales.colour;
+        }
+        w.colour_l1 += f64::from(l1);
+    }
+    let o = out.opacity.clamp(1e-4, 1.0 - 1e-4);
+    w.mask_bce += f64::from(bce(o, target_opacity));
+    let d_opacity = if out.opacity > 1e-4 && out.opacity < 1.0 - 1e-4 {
+        scales.mask * (o - target_opacity) / (o * (1.0 - o))
+    } else {
+        0.0
+    };
+    let d_inv_s = composite_backward(&w.neus, inv_s, anneal, &w.states[..k], d_rgb, d_opacity, &mut w.grads[..k]);
+    if inv_s < 1.0e4 {
+        w.d_variance += d_inv_s * 10.0 * inv_s;
+    }
+
+    let f = fields.colour.channels;
+    for i in 0..k {
+        let p = &w.points[i];
+        let g = p.gradient;
+        let norm = g.norm().max(1e-6);
+        let eik = norm - 1.0;
+        w.eikonal += f64::from(eik * eik);
+        let mut d_g = g * (scales.eikonal * 2.0 * eik / norm);
+        d_g += job.dir * w.grads[i].cos;
+        // Colour MLP: back to the features, the normal and (ignored) the view direction.
+        let d_out = w.grads[i].rgb;
+        fields.mlp.backward(&mut w.mlp_scratch[i], &d_out, &mut w.mlp_grad, &mut w.d_input);
+        let n = g / norm;
+        let d_n = Vector3::new(w.d_input[f], w.d_input[f + 1], w.d_input[f + 2]);
+        d_g += (d_n - n * n.dot(&d_n)) / norm;
+        w.sdf_grad.add_value_and_gradient(&p.sdf_cell, 0, w.grads[i].sdf, &d_g);
+        w.colour_grad.add_values(&p.colour_cell, &w.d_input[..f]);
+    }
+}
+
+fn bce(opacity: f32, target: f32) -> f32 {
+    let o = opacity.clamp(1e-4, 1.0 - 1e-4);
+    -(target * o.ln() + (1.0 - target) * (1.0 - o).ln())
+}
