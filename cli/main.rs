@@ -2,6 +2,7 @@
 
 mod check;
 mod eval;
+mod reconstruct;
 mod synth;
 
 use clap::{Parser, Subcommand};
@@ -24,6 +25,8 @@ enum Command {
     Check(check::Args),
     /// Render a textured mesh (OBJ+MTL+texture, glTF/GLB) into a synthetic scan with ground truth.
     Synth(synth::Args),
+    /// Reconstruct the object (mesh + poses) of a scan.
+    Reconstruct(reconstruct::Args),
     /// Score a result folder (poses.json + mesh) against a scan's ground truth; writes metrics.json.
     Eval(eval::Args),
 }
@@ -34,6 +37,7 @@ fn main() -> ExitCode {
         Command::Check(args) => check::run(&args),
         Command::Synth(args) => synth::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Reconstruct(args) => reconstruct::run(&args),
     };
     match result {
         Ok(code) => code,

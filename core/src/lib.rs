@@ -8,6 +8,7 @@ pub mod eval;
 pub mod field;
 pub mod geometry;
 pub mod mesh;
+pub mod reconstruct;
 pub mod render;
 pub mod scan;
 pub mod synth;

@@ -25,7 +25,7 @@ pub struct SamplerConfig {
     pub coarse_inv_s: f32,
 }
 
-/// Fills `t_out` with sorted sample distances and `delta_out` with their section lengths.
+/// Fills `t_out` with sorted sample distances (the coarse samples and `samples` importance samples) and `delta_out` with their section lengths.
 /// Returns false when the ray meets no occupied space.
 #[allow(clippy::too_many_arguments)]
 pub fn sample_ray(
@@ -85,6 +85,9 @@ pub fn sample_ray(
         let frac = ((u - lo) / (scratch.cdf[i] - lo).max(1e-12)).clamp(0.0, 1.0);
         t_out.push(scratch.coarse_t[i] + (frac - 0.5) * step);
     }
+    // The coarse samples are rendered too (as NeuS does), so the sections cover the whole occupied
+    // stretch of the ray and the opacity can reach one.
+    t_out.extend_from_slice(&scratch.coarse_t);
     t_out.sort_by(f32::total_cmp);
     for i in 0..t_out.len() {
         let next_gap = if i + 1 < t_out.len() { t_out[i + 1] - t_out[i] } else { step };

@@ -33,6 +33,13 @@ pub struct TrainConfig {
     pub warmup_steps: usize,
     pub weight_eikonal: f32,
     pub weight_mask: f32,
+    /// Opacity is clamped to [c, 1 - c] in the mask BCE: bounds the pull of any single ray, so that
+    /// frames where an occluder hides part of the object (mask 0 there) are outvoted by the others.
+    pub mask_clamp: f32,
+    /// Laplacian smoothness of the SDF grid, on the voxels a step touches.
+    pub weight_smooth: f32,
+    /// Fraction of the steps over which NeuS's cosine is annealed from half-transparent to true.
+    pub anneal_fraction: f32,
     /// Fraction of rays drawn anywhere in the image instead of near the object.
     pub background_rays: f32,
     pub occupancy_every: usize,
@@ -54,6 +61,9 @@ impl Default for TrainConfig {
             warmup_steps: 100,
             weight_eikonal: 0.1,
             weight_mask: 5.0,
+            weight_smooth: 0.0,
+            mask_clamp: 1e-4,
+            anneal_fraction: 0.2,
             background_rays: 0.1,
             occupancy_every: 16,
             seed: 0,
@@ -127,14 +137,14 @@ impl Worker {
             eikonal: 0.0,
             samples: 0,
             eval: EvalScratch::new(fields),
-            mlp_scratch: vec![fields.mlp.scratch(); samples],
+            mlp_scratch: Vec::new(),
             sampler: SamplerScratch::default(),
             t: Vec::with_capacity(samples),
             delta: Vec::with_capacity(samples),
             points: Vec::with_capacity(samples),
             neus: Vec::with_capacity(samples),
-            states: vec![SampleState::default(); samples],
-            grads: vec![SampleGrad::default(); samples],
+            states: Vec::with_capacity(samples),
+            grads: Vec::with_capacity(samples),
             d_input: vec![0.0; fields.mlp.input_size()],
         }
     }
@@ -154,6 +164,7 @@ impl Worker {
 /// Loss weights normalised per ray / per sample for this batch.
 #[derive(Debug, Clone, Copy)]
 struct Scales {
+    mask_clamp: f32,
     colour: f32,
     mask: f32,
     eikonal: f32,
@@ -213,7 +224,7 @@ impl Trainer {
     }
 
     fn occupancy_band(&self) -> f32 {
-        (3.0 * self.fields.sdf.cell_size()).max(8.0 / self.fields.inv_s()).min(0.3)
+        (3.0 * self.fields.sdf.cell_size()).max(4.0 / self.fields.inv_s()).min(0.2)
     }
 
     /// One optimisation step.
@@ -234,21 +245,23 @@ impl Trainer {
         let inside = jobs.iter().filter(|j| j.inside_mask).count().max(1);
         let n = jobs.len().max(1);
         let scales = Scales {
+            mask_clamp: self.config.mask_clamp.clamp(1e-6, 0.45),
             colour: 1.0 / inside as f32,
             mask: self.config.weight_mask / n as f32,
-            eikonal: self.config.weight_eikonal / (n * self.config.samples_per_ray) as f32,
+            eikonal: self.config.weight_eikonal / (n * 2 * self.config.samples_per_ray) as f32,
         };
         let sampler = SamplerConfig {
             step: self.fields.sdf.cell_size() * 0.5,
             samples: self.config.samples_per_ray,
             coarse_inv_s: self.fields.inv_s().max(32.0),
         };
+        let anneal = (self.step as f32 / (self.config.anneal_fraction * self.config.steps as f32).max(1.0)).min(1.0);
         let chunk = jobs.len().div_ceil(self.workers.len());
         let (fields, occupancy) = (&self.fields, &self.occupancy);
         self.workers.par_iter_mut().zip(jobs.par_chunks(chunk.max(1))).for_each(|(w, jobs)| {
             w.reset();
             for job in jobs {
-                render_and_backprop(fields, occupancy, &sampler, job, &scales, w);
+                render_and_backprop(fields, occupancy, &sampler, anneal, job, &scales, w);
             }
         });
         // Workers beyond the number of chunks did not run: clear them too.
@@ -289,6 +302,7 @@ impl Trainer {
     fn apply_gradients(&mut self, inside: usize, rays: usize) -> StepStats {
         let f = self.schedule().factor(self.step);
         let (first, rest) = self.workers.split_at_mut(1);
+        let smooth = self.config.weight_smooth;
         let master = &mut first[0];
         for w in rest.iter() {
             master.sdf_grad.merge_from(&w.sdf_grad);
@@ -301,6 +315,9 @@ impl Trainer {
             master.mask_bce += w.mask_bce;
             master.eikonal += w.eikonal;
             master.samples += w.samples;
+        }
+        if smooth > 0.0 {
+            add_laplacian_grad(&self.fields.sdf, &mut master.sdf_grad, smooth);
         }
         let c = &self.config;
         self.adam_sdf.update_rows(
@@ -345,6 +362,7 @@ fn render_and_backprop(
     fields: &Fields,
     occupancy: &Occupancy,
     sampler: &SamplerConfig,
+    anneal: f32,
     job: &RayJob,
     scales: &Scales,
     w: &mut Worker,
@@ -371,6 +389,12 @@ fn render_and_backprop(
         return;
     }
     let k = w.t.len();
+    // Buffers grow to the longest ray seen, then stay (no allocation in the steady state).
+    if w.mlp_scratch.len() < k {
+        w.mlp_scratch.resize(k, fields.mlp.scratch());
+        w.states.resize(k, SampleState::default());
+        w.grads.resize(k, SampleGrad::default());
+    }
     w.points.clear();
     w.neus.clear();
     for i in 0..k {
@@ -382,7 +406,6 @@ fn render_and_backprop(
     }
     w.samples += k;
     let inv_s = fields.inv_s();
-    let anneal = 1.0;
     let out = composite(&w.neus, inv_s, anneal, &mut w.states[..k]);
 
     // Losses and their gradients with respect to the ray's colour and opacity.
@@ -396,9 +419,10 @@ fn render_and_backprop(
         }
         w.colour_l1 += f64::from(l1);
     }
-    let o = out.opacity.clamp(1e-4, 1.0 - 1e-4);
+    let c = scales.mask_clamp;
+    let o = out.opacity.clamp(c, 1.0 - c);
     w.mask_bce += f64::from(bce(o, target_opacity));
-    let d_opacity = if out.opacity > 1e-4 && out.opacity < 1.0 - 1e-4 {
+    let d_opacity = if out.opacity > c && out.opacity < 1.0 - c {
         scales.mask * (o - target_opacity) / (o * (1.0 - o))
     } else {
         0.0
@@ -431,4 +455,21 @@ fn render_and_backprop(
 fn bce(opacity: f32, target: f32) -> f32 {
     let o = opacity.clamp(1e-4, 1.0 - 1e-4);
     -(target * o.ln() + (1.0 - target) * (1.0 - o).ln())
+}
+
+/// Gradient of (weight / 2) sum_v |V_v - mean of its 6 neighbours|^2 over the touched voxels
+/// (the neighbours' own terms are left out: a cheap, local smoothing pull).
+fn add_laplacian_grad(grid: &crate::field::grid::Grid, grad: &mut GridGrad, weight: f32) {
+    let r = grid.res;
+    let n = grad.touched.len().max(1) as f32;
+    for idx in 0..grad.touched.len() {
+        let v = grad.touched[idx] as usize;
+        let (i, j, k) = (v % r, (v / r) % r, v / (r * r));
+        if i == 0 || j == 0 || k == 0 || i + 1 == r || j + 1 == r || k + 1 == r {
+            continue;
+        }
+        let d = &grid.data;
+        let mean = (d[v - 1] + d[v + 1] + d[v - r] + d[v + r] + d[v - r * r] + d[v + r * r]) / 6.0;
+        grad.grad[v] += weight * (d[v] - mean) / n;
+    }
 }

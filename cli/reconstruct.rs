@@ -1,0 +1,145 @@
+//! `fmov reconstruct SCAN --out OUT --poses gt`
+
+use anyhow::{Context, Result, bail};
+use fmov_core::reconstruct::{Preset, Progress, reconstruct_known_poses};
+use fmov_core::scan::{Scan, write_poses};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum PoseSource {
+    /// The scan's ground-truth poses (gt/poses.json), held fixed: the known-pose upper bound.
+    Gt,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum PresetArg {
+    Fast,
+    Default,
+    Quality,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    scan: PathBuf,
+    /// Output folder: mesh.ply, mesh.obj, poses.json, report.json.
+    #[arg(long)]
+    out: PathBuf,
+    /// Where the poses come from. Pose-free reconstruction (the default once it lands) is not built yet.
+    #[arg(long, value_enum)]
+    poses: Option<PoseSource>,
+    #[arg(long, value_enum, default_value = "default")]
+    preset: PresetArg,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Override the preset's number of optimisation steps.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Print the step statistics every N steps (0: never).
+    #[arg(long, default_value_t = 0)]
+    log_every: usize,
+    /// JSON file of training settings overriding the preset's (any subset of report.json's "settings").
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    let start = Instant::now();
+    if args.poses.is_none() {
+        bail!("pose-free reconstruction is not available yet; run with --poses gt on a scan with ground truth");
+    }
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global().context("setting the thread count")?;
+    }
+    let scan = Scan::open(&args.scan)?;
+    let preset = match args.preset {
+        PresetArg::Fast => Preset::Fast,
+        PresetArg::Default => Preset::Default,
+        PresetArg::Quality => Preset::Quality,
+    };
+    let mut config = preset.config();
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let overrides: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let mut merged = serde_json::to_value(&config)?;
+        merge(&mut merged, overrides);
+        config = serde_json::from_value(merged).with_context(|| format!("{}: not valid training settings", path.display()))?;
+    }
+    if let Some(steps) = args.steps {
+        config.steps = steps.max(1);
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let bar = ProgressBar::new(config.steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{msg:10} {bar:30} {pos}/{len} [{elapsed} < {eta}] {prefix}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let cancel = AtomicBool::new(false);
+    let mut on_progress = |p: Progress| match p {
+        Progress::Phase(name) => bar.set_message(name),
+        Progress::Step(s) => {
+            bar.set_position(s.step as u64 + 1);
+            if args.log_every > 0 && s.step % args.log_every == 0 {
+                bar.suspend(|| {
+                    eprintln!(
+                        "step {:5}  loss {:.4}  rgb {:.4}  mask {:.4}  eik {:.4}  inv_s {:.1}  samples/ray {:.1}  occupied {:.3}",
+                        s.step, s.loss, s.colour_l1, s.mask_bce, s.eikonal, s.inv_s, s.samples as f32 / s.rays as f32, s.occupied
+                    )
+                });
+            }
+            if s.step % 20 == 0 {
+                bar.set_prefix(format!("loss {:.4} rgb {:.4} mask {:.4} eik {:.4} s {:.0}", s.loss, s.colour_l1, s.mask_bce, s.eikonal, s.inv_s));
+            }
+        }
+        Progress::Warning(w) => bar.suspend(|| eprintln!("warning: {w}")),
+    };
+    let result = reconstruct_known_poses(&scan, config.clone(), &mut on_progress, &cancel)?;
+    bar.finish_and_clear();
+    result.mesh.save(&args.out.join("mesh.ply"))?;
+    result.mesh.save(&args.out.join("mesh.obj"))?;
+    write_poses(&args.out.join("poses.json"), &result.poses)?;
+    let wall_s = start.elapsed().as_secs_f64();
+    let report = serde_json::json!({
+        "preset": format!("{:?}", args.preset).to_lowercase(),
+        "poses": "gt",
+        "settings": config,
+        "threads": rayon::current_num_threads(),
+        "wall_s": wall_s,
+        "phases": result.phases,
+        "final": result.last,
+        "samples_per_second": result.samples_per_second,
+        "skipped_frames": result.skipped_frames,
+        "normalisation": result.normalisation,
+        "mesh": {"vertices": result.mesh.positions.len(), "triangles": result.mesh.triangles.len()},
+    });
+    std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+    println!(
+        "reconstructed {} in {wall_s:.1} s: {} triangles, {:.2} M samples/s; wrote {}",
+        args.scan.display(),
+        result.mesh.triangles.len(),
+        result.samples_per_second / 1e6,
+        args.out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Recursively overwrites `base` with the keys of `overrides`.
+fn merge(base: &mut serde_json::Value, overrides: serde_json::Value) {
+    match (base, overrides) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}

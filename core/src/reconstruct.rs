@@ -1,0 +1,162 @@
+//! The reconstruction driver: scan -> training -> mesh + poses, emitting progress messages, checking
+//! a cancel flag between steps. The CLI and the studio both run it.
+
+use crate::field::fields::EvalScratch;
+use crate::mesh::TriMesh;
+use crate::mesh::extract::{extract_surface, remove_floaters};
+use crate::scan::{Scan, ScanError};
+use crate::train::data::{DataError, Normalisation, RayFrame, TrainData};
+use crate::train::trainer::{StepStats, TrainConfig, Trainer};
+use nalgebra::{Isometry3, Point3, Vector3};
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ReconstructError {
+    #[error("{}: no ground-truth poses (gt/poses.json), but --poses gt asks for them", path.display())]
+    NoGroundTruthPoses { path: std::path::PathBuf },
+    #[error("training diverged at step {step} (non-finite loss) and could not recover")]
+    Diverged { step: usize },
+    #[error("cancelled at step {step}")]
+    Cancelled { step: usize },
+    #[error("the optimisation produced no surface (the SDF has no zero crossing); check the masks")]
+    NoSurface,
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error(transparent)]
+    Scan(#[from] ScanError),
+}
+
+/// Named settings shared by the CLI and the studio.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    Fast,
+    Default,
+    Quality,
+}
+
+impl Preset {
+    pub fn config(self) -> TrainConfig {
+        let base = TrainConfig::default();
+        match self {
+            Preset::Fast => TrainConfig { steps: 1500, upsample: vec![(600, 96, 64)], ..base },
+            Preset::Default => base,
+            Preset::Quality => TrainConfig {
+                steps: 6000,
+                rays_per_step: 2048,
+                upsample: vec![(1500, 128, 96), (3500, 224, 128)],
+                ..base
+            },
+        }
+    }
+}
+
+/// What the driver tells its caller while it works.
+#[derive(Debug, Clone)]
+pub enum Progress {
+    Phase(&'static str),
+    Step(StepStats),
+    Warning(String),
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PhaseTime {
+    pub phase: &'static str,
+    pub wall_s: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct Reconstruction {
+    /// In the scan's units (metres) when the poses were metric.
+    pub mesh: TriMesh,
+    pub poses: Vec<Option<Isometry3<f64>>>,
+    pub normalisation: Normalisation,
+    pub last: StepStats,
+    pub phases: Vec<PhaseTime>,
+    pub samples_per_second: f64,
+    pub skipped_frames: Vec<usize>,
+}
+
+/// Reconstructs the object of `scan` with its ground-truth poses held fixed.
+pub fn reconstruct_known_poses(
+    scan: &Scan,
+    config: TrainConfig,
+    progress: &mut dyn FnMut(Progress),
+    cancel: &AtomicBool,
+) -> Result<Reconstruction, ReconstructError> {
+    let mut phases = Vec::new();
+    let t0 = Instant::now();
+    progress(Progress::Phase("loading"));
+    let poses = scan.gt_poses()?.ok_or_else(|| ReconstructError::NoGroundTruthPoses { path: scan.root.join("gt/poses.json") })?;
+    let data = TrainData::load(scan)?;
+    if !data.skipped.is_empty() {
+        progress(Progress::Warning(format!("{} frame(s) with an empty mask are skipped: {:?}", data.skipped.len(), data.skipped)));
+    }
+    let norm = data.normalisation(&poses)?;
+    let frames: Vec<RayFrame> = poses.iter().map(|p| RayFrame::new(p, &norm)).collect();
+    let skipped_frames = data.skipped.clone();
+    phases.push(PhaseTime { phase: "loading", wall_s: t0.elapsed().as_secs_f64() });
+
+    progress(Progress::Phase("training"));
+    let t1 = Instant::now();
+    let steps = config.steps;
+    let mut trainer = Trainer::new(config, Arc::new(data), frames);
+    let mut last = StepStats::default();
+    let mut samples = 0usize;
+    while trainer.step < steps {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(ReconstructError::Cancelled { step: trainer.step });
+        }
+        let stats = trainer.step();
+        if !stats.is_finite() {
+            return Err(ReconstructError::Diverged { step: stats.step });
+        }
+        samples += stats.samples;
+        last = stats;
+        progress(Progress::Step(stats));
+    }
+    let train_s = t1.elapsed().as_secs_f64();
+    phases.push(PhaseTime { phase: "training", wall_s: train_s });
+
+    progress(Progress::Phase("meshing"));
+    let t2 = Instant::now();
+    let mesh = extract_coloured_mesh(&trainer, &norm)?;
+    phases.push(PhaseTime { phase: "meshing", wall_s: t2.elapsed().as_secs_f64() });
+    Ok(Reconstruction {
+        mesh,
+        poses: poses.into_iter().map(Some).collect(),
+        normalisation: norm,
+        last,
+        phases,
+        samples_per_second: samples as f64 / train_s.max(1e-9),
+        skipped_frames,
+    })
+}
+
+/// Zero level set, floaters removed, coloured by the colour field seen along the normal, in metric units.
+fn extract_coloured_mesh(trainer: &Trainer, norm: &Normalisation) -> Result<TriMesh, ReconstructError> {
+    let fields = &trainer.fields;
+    let raw = extract_surface(&fields.sdf);
+    let mut mesh = remove_floaters(&raw, 0.05);
+    if mesh.triangles.is_empty() {
+        return Err(ReconstructError::NoSurface);
+    }
+    let mut scratch = EvalScratch::new(fields);
+    let colors = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let x: Vector3<f32> = p.coords.cast();
+            let g = fields.sdf.gradient(&fields.sdf.cell(&x), 0);
+            let view = -g / g.norm().max(1e-6);
+            let e = fields.eval(&x, &view, &mut scratch);
+            e.rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)
+        })
+        .collect();
+    mesh.colors = Some(colors);
+    Ok(mesh.transformed(|p| norm.from_unit(&Point3::from(p.coords))))
+}
