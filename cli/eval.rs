@@ -10,13 +10,13 @@ use std::process::ExitCode;
 pub struct Args {
     /// Scan with ground truth (gt/poses.json, gt/mesh.ply).
     #[arg(long)]
-    scan: PathBuf,
+    pub(crate) scan: PathBuf,
     /// Result folder: poses.json and mesh.ply | mesh.obj | mesh.glb. metrics.json is written there.
     #[arg(long)]
-    result: PathBuf,
+    pub(crate) result: PathBuf,
     /// Surface samples per mesh for the distances.
     #[arg(long, default_value_t = 100_000)]
-    samples: usize,
+    pub(crate) samples: usize,
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {

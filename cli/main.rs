@@ -1,6 +1,7 @@
 //! `fmov`: the headless engine's command line. It depends on `fmov-core` only (no GUI crates).
 
 mod check;
+mod demo;
 mod eval;
 mod reconstruct;
 mod synth;
@@ -21,6 +22,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Reconstruct the bundled demo scan and print its metrics.
+    Demo(demo::Args),
     /// Validate a scan folder and print its summary; exits non-zero with the reason when invalid.
     Check(check::Args),
     /// Render a textured mesh (OBJ+MTL+texture, glTF/GLB) into a synthetic scan with ground truth.
@@ -35,6 +38,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Check(args) => check::run(&args),
+        Command::Demo(args) => demo::run(&args),
         Command::Synth(args) => synth::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Reconstruct(args) => reconstruct::run(&args),

@@ -24,27 +24,27 @@ pub enum PresetArg {
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    scan: PathBuf,
+    pub(crate) scan: PathBuf,
     /// Output folder: mesh.ply, mesh.obj, poses.json, report.json.
     #[arg(long)]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Where the poses come from. Pose-free reconstruction (the default once it lands) is not built yet.
     #[arg(long, value_enum)]
-    poses: Option<PoseSource>,
+    pub(crate) poses: Option<PoseSource>,
     #[arg(long, value_enum, default_value = "default")]
-    preset: PresetArg,
+    pub(crate) preset: PresetArg,
     /// Worker threads (default: all cores).
     #[arg(long)]
-    threads: Option<usize>,
+    pub(crate) threads: Option<usize>,
     /// Override the preset's number of optimisation steps.
     #[arg(long)]
-    steps: Option<usize>,
+    pub(crate) steps: Option<usize>,
     /// Print the step statistics every N steps (0: never).
     #[arg(long, default_value_t = 0)]
-    log_every: usize,
+    pub(crate) log_every: usize,
     /// JSON file of training settings overriding the preset's (any subset of report.json's "settings").
     #[arg(long)]
-    config: Option<PathBuf>,
+    pub(crate) config: Option<PathBuf>,
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
@@ -64,10 +64,12 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let mut config = preset.config();
     if let Some(path) = &args.config {
         let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let overrides: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let overrides: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
         let mut merged = serde_json::to_value(&config)?;
         merge(&mut merged, overrides);
-        config = serde_json::from_value(merged).with_context(|| format!("{}: not valid training settings", path.display()))?;
+        config = serde_json::from_value(merged)
+            .with_context(|| format!("{}: not valid training settings", path.display()))?;
     }
     if let Some(steps) = args.steps {
         config.steps = steps.max(1);
@@ -92,7 +94,10 @@ pub fn run(args: &Args) -> Result<ExitCode> {
                 });
             }
             if s.step % 20 == 0 {
-                bar.set_prefix(format!("loss {:.4} rgb {:.4} mask {:.4} eik {:.4} s {:.0}", s.loss, s.colour_l1, s.mask_bce, s.eikonal, s.inv_s));
+                bar.set_prefix(format!(
+                    "loss {:.4} rgb {:.4} mask {:.4} eik {:.4} s {:.0}",
+                    s.loss, s.colour_l1, s.mask_bce, s.eikonal, s.inv_s
+                ));
             }
         }
         Progress::Warning(w) => bar.suspend(|| eprintln!("warning: {w}")),
@@ -101,6 +106,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     bar.finish_and_clear();
     result.mesh.save(&args.out.join("mesh.ply"))?;
     result.mesh.save(&args.out.join("mesh.obj"))?;
+    result.mesh.save(&args.out.join("mesh.glb"))?;
     write_poses(&args.out.join("poses.json"), &result.poses)?;
     let wall_s = start.elapsed().as_secs_f64();
     let report = serde_json::json!({

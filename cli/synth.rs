@@ -35,6 +35,9 @@ pub struct Args {
     /// Sensor noise, standard deviation in 8-bit grey levels.
     #[arg(long, default_value_t = 1.5)]
     noise: f32,
+    /// Write frames as JPEG of this quality (1-100) instead of PNG.
+    #[arg(long)]
+    jpeg_quality: Option<u8>,
     /// Replace a scan already in --out.
     #[arg(long)]
     force: bool,
@@ -55,6 +58,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         occluder: args.occluder,
         moving_camera: args.moving_camera,
         noise: args.noise,
+        jpeg_quality: args.jpeg_quality,
     };
     let bar = ProgressBar::new(args.frames as u64);
     bar.set_style(

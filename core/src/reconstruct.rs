@@ -43,12 +43,12 @@ impl Preset {
     pub fn config(self) -> TrainConfig {
         let base = TrainConfig::default();
         match self {
-            Preset::Fast => TrainConfig { steps: 1500, upsample: vec![(600, 96, 64)], ..base },
-            Preset::Default => base,
+            Preset::Fast => base,
+            Preset::Default => TrainConfig { steps: 2000, upsample: vec![(500, 64, 64), (1000, 128, 96)], ..base },
             Preset::Quality => TrainConfig {
-                steps: 6000,
+                steps: 4000,
                 rays_per_step: 2048,
-                upsample: vec![(1500, 128, 96), (3500, 224, 128)],
+                upsample: vec![(800, 64, 64), (1600, 128, 96), (2800, 160, 128)],
                 ..base
             },
         }
@@ -81,6 +81,14 @@ pub struct Reconstruction {
     pub skipped_frames: Vec<usize>,
 }
 
+const SNAPSHOT_EVERY: usize = 100;
+const MAX_ROLLBACKS: usize = 3;
+
+fn fields_finite(trainer: &Trainer) -> bool {
+    let f = &trainer.fields;
+    f.variance.is_finite() && f.mlp.params.iter().all(|v| v.is_finite())
+}
+
 /// Reconstructs the object of `scan` with its ground-truth poses held fixed.
 pub fn reconstruct_known_poses(
     scan: &Scan,
@@ -91,10 +99,16 @@ pub fn reconstruct_known_poses(
     let mut phases = Vec::new();
     let t0 = Instant::now();
     progress(Progress::Phase("loading"));
-    let poses = scan.gt_poses()?.ok_or_else(|| ReconstructError::NoGroundTruthPoses { path: scan.root.join("gt/poses.json") })?;
+    let poses = scan
+        .gt_poses()?
+        .ok_or_else(|| ReconstructError::NoGroundTruthPoses { path: scan.root.join("gt/poses.json") })?;
     let data = TrainData::load(scan)?;
     if !data.skipped.is_empty() {
-        progress(Progress::Warning(format!("{} frame(s) with an empty mask are skipped: {:?}", data.skipped.len(), data.skipped)));
+        progress(Progress::Warning(format!(
+            "{} frame(s) with an empty mask are skipped: {:?}",
+            data.skipped.len(),
+            data.skipped
+        )));
     }
     let norm = data.normalisation(&poses)?;
     let frames: Vec<RayFrame> = poses.iter().map(|p| RayFrame::new(p, &norm)).collect();
@@ -107,13 +121,29 @@ pub fn reconstruct_known_poses(
     let mut trainer = Trainer::new(config, Arc::new(data), frames);
     let mut last = StepStats::default();
     let mut samples = 0usize;
+    // Last state known to be good, for rolling back a divergence instead of producing garbage.
+    let mut good = (trainer.step, trainer.fields.clone());
+    let mut rollbacks = 0;
     while trainer.step < steps {
         if cancel.load(Ordering::Relaxed) {
             return Err(ReconstructError::Cancelled { step: trainer.step });
         }
         let stats = trainer.step();
-        if !stats.is_finite() {
-            return Err(ReconstructError::Diverged { step: stats.step });
+        if !stats.is_finite() || !fields_finite(&trainer) {
+            rollbacks += 1;
+            if rollbacks > MAX_ROLLBACKS {
+                return Err(ReconstructError::Diverged { step: stats.step });
+            }
+            trainer.restore(good.1.clone());
+            trainer.lr_scale *= 0.5;
+            progress(Progress::Warning(format!(
+                "non-finite values at step {}: rolled back to step {} and halved the learning rates",
+                stats.step, good.0
+            )));
+            continue;
+        }
+        if trainer.step.is_multiple_of(SNAPSHOT_EVERY) {
+            good = (trainer.step, trainer.fields.clone());
         }
         samples += stats.samples;
         last = stats;

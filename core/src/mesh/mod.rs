@@ -1,6 +1,7 @@
 //! Triangle meshes: the in-memory form, surface sampling, and reading/writing OBJ, PLY and glTF/GLB.
 
 pub mod extract;
+mod glb;
 mod gltf_io;
 mod obj_io;
 mod ply_io;
@@ -11,6 +12,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use thiserror::Error;
 
+pub use glb::write_glb;
 pub use obj_io::write_obj;
 pub use ply_io::write_ply;
 
@@ -84,11 +86,12 @@ impl TriMesh {
         Ok(())
     }
 
-    /// Writes by extension: `.ply` (binary) or `.obj`.
+    /// Writes by extension: `.ply` (binary), `.obj` or `.glb`.
     pub fn save(&self, path: &Path) -> Result<(), MeshError> {
         match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
             Some("ply") => write_ply(self, path),
             Some("obj") => write_obj(self, path),
+            Some("glb") => write_glb(self, path),
             _ => Err(MeshError::UnsupportedFormat { path: path.to_path_buf() }),
         }
     }
@@ -225,7 +228,7 @@ pub(crate) mod tests {
         let dir = tempfile::tempdir().expect("tempdir");
         let mut mesh = cube();
         mesh.colors = Some((0..8).map(|i| [i * 30, 255 - i * 30, 7]).collect());
-        for name in ["m.ply", "m.obj"] {
+        for name in ["m.ply", "m.obj", "m.glb"] {
             let path = dir.path().join(name);
             mesh.save(&path).expect("write");
             let back = TriMesh::load(&path).expect("read");

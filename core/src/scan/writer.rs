@@ -52,6 +52,17 @@ impl ScanWriter {
         save_png(&self.frame_path(index), image)
     }
 
+    /// Writes frame `index` as `NNNNNN.jpg` (quality clamped to 1-100).
+    pub fn write_frame_jpeg(&self, index: usize, image: &image::RgbImage, quality: u8) -> Result<(), ScanError> {
+        let path = self.root.join("frames").join(format!("{index:06}.jpg"));
+        let file = std::fs::File::create(&path).map_err(ScanError::io(&path))?;
+        let mut encoder =
+            image::codecs::jpeg::JpegEncoder::new_with_quality(std::io::BufWriter::new(file), quality.clamp(1, 100));
+        encoder
+            .encode_image(image)
+            .map_err(|e| ScanError::Io { path: path.clone(), source: std::io::Error::other(e.to_string()) })
+    }
+
     pub fn write_mask(&self, index: usize, mask: &image::GrayImage) -> Result<(), ScanError> {
         let dir = self.root.join("masks");
         std::fs::create_dir_all(&dir).map_err(ScanError::io(&dir))?;

@@ -44,6 +44,9 @@ pub struct SynthOptions {
     pub moving_camera: bool,
     /// Standard deviation of sensor noise, in 8-bit grey levels.
     pub noise: f32,
+    /// Write frames as JPEG of this quality (1-100) instead of PNG (masks stay PNG).
+    #[serde(default)]
+    pub jpeg_quality: Option<u8>,
 }
 
 impl Default for SynthOptions {
@@ -57,6 +60,7 @@ impl Default for SynthOptions {
             occluder: false,
             moving_camera: false,
             noise: 1.5,
+            jpeg_quality: None,
         }
     }
 }
@@ -101,7 +105,10 @@ pub fn synthesize(
         .into_par_iter()
         .map(|i| {
             let (frame, mask) = scene.render(i);
-            writer.write_frame(i, &frame)?;
+            match options.jpeg_quality {
+                Some(q) => writer.write_frame_jpeg(i, &frame, q)?,
+                None => writer.write_frame(i, &frame)?,
+            }
             writer.write_mask(i, &mask)?;
             progress(done.fetch_add(1, Ordering::Relaxed) + 1);
             Ok(mask.pixels().filter(|p| p.0[0] > 127).count() as u64)

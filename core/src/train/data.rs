@@ -32,6 +32,9 @@ pub struct Frame {
     /// Pixels near the object (mask bounding box plus a margin): most rays come from here.
     pub near_pixels: Vec<u32>,
     pub mask_area: usize,
+    /// Outside the mask but inside its morphological closing: notches and holes where an occluder
+    /// (a finger) may hide the object. The mask says nothing reliable there, so no mask loss.
+    pub uncertain: Vec<bool>,
 }
 
 /// Maps metric object coordinates into the unit sphere: x_n = (x - centre) / scale.
@@ -79,7 +82,8 @@ impl TrainData {
             let mask: Vec<bool> = mask.pixels().map(|p| p.0[0] > 127).collect();
             let near_pixels = near_pixels(&mask, w, h);
             let mask_area = mask.iter().filter(|m| **m).count();
-            frames.push(Frame { rgb: rgb.pixels().map(|p| p.0).collect(), mask, near_pixels, mask_area });
+            let uncertain = occluder_gaps(&mask, w, h);
+            frames.push(Frame { rgb: rgb.pixels().map(|p| p.0).collect(), mask, near_pixels, mask_area, uncertain });
         }
         let usable: Vec<usize> = (0..frames.len()).filter(|&i| frames[i].mask_area > 0).collect();
         let skipped: Vec<usize> = (0..frames.len()).filter(|&i| frames[i].mask_area == 0).collect();
@@ -176,4 +180,83 @@ fn near_pixels(mask: &[bool], w: usize, h: usize) -> Vec<u32> {
 fn not_in_view(frame: &Frame, w: usize, h: usize) -> bool {
     let Some((x0, y0, x1, y1)) = mask_box(&frame.mask, w) else { return false };
     (x0 == 0 && x1 == w - 1) || (y0 == 0 && y1 == h - 1) || frame.mask_area * 10 > w * h * 8
+}
+
+/// Pixels added by closing the mask with a square of half-size r (r = 4 % of the mask's bounding-box
+/// diagonal, at least 3 px): the gaps a finger across the object leaves in its mask.
+fn occluder_gaps(mask: &[bool], w: usize, h: usize) -> Vec<bool> {
+    let Some((x0, y0, x1, y1)) = mask_box(mask, w) else { return vec![false; mask.len()] };
+    let diag = (((x1 - x0).pow(2) + (y1 - y0).pow(2)) as f64).sqrt();
+    let r = ((0.04 * diag) as u32).max(3);
+    let to_mask = chessboard_distance(mask, w, h);
+    let dilated: Vec<bool> = to_mask.iter().map(|&d| d <= r).collect();
+    let outside: Vec<bool> = dilated.iter().map(|d| !d).collect();
+    let to_outside = chessboard_distance(&outside, w, h);
+    (0..mask.len()).map(|i| !mask[i] && dilated[i] && to_outside[i] > r).collect()
+}
+
+/// Chessboard distance (in pixels) from every pixel to the nearest `true` pixel (two-pass chamfer).
+fn chessboard_distance(set: &[bool], w: usize, h: usize) -> Vec<u32> {
+    let far = (w + h) as u32;
+    let mut d: Vec<u32> = set.iter().map(|&s| if s { 0 } else { far }).collect();
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let mut v = d[i];
+            if x > 0 {
+                v = v.min(d[i - 1] + 1)
+            }
+            if y > 0 {
+                v = v.min(d[i - w] + 1);
+                if x > 0 {
+                    v = v.min(d[i - w - 1] + 1)
+                }
+                if x + 1 < w {
+                    v = v.min(d[i - w + 1] + 1)
+                }
+            }
+            d[i] = v;
+        }
+    }
+    for y in (0..h).rev() {
+        for x in (0..w).rev() {
+            let i = y * w + x;
+            let mut v = d[i];
+            if x + 1 < w {
+                v = v.min(d[i + 1] + 1)
+            }
+            if y + 1 < h {
+                v = v.min(d[i + w] + 1);
+                if x + 1 < w {
+                    v = v.min(d[i + w + 1] + 1)
+                }
+                if x > 0 {
+                    v = v.min(d[i + w - 1] + 1)
+                }
+            }
+            d[i] = v;
+        }
+    }
+    d
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closing_finds_the_gap_a_finger_leaves() {
+        let (w, h) = (60, 40);
+        // A 40 x 20 rectangle with a 4-px-wide vertical cut through it (a finger across the object).
+        let mask: Vec<bool> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                (10..50).contains(&x) && (10..30).contains(&y) && !(28..32).contains(&x)
+            })
+            .collect();
+        let gaps = occluder_gaps(&mask, w, h);
+        assert!(gaps[20 * w + 30], "the cut is uncertain");
+        assert!(!gaps[20 * w + 5] && !gaps[5 * w + 30], "background away from the object is not");
+        assert!(gaps.iter().zip(&mask).all(|(g, m)| !(*g && *m)));
+    }
 }

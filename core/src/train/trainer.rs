@@ -36,6 +36,9 @@ pub struct TrainConfig {
     /// Opacity is clamped to [c, 1 - c] in the mask BCE: bounds the pull of any single ray, so that
     /// frames where an occluder hides part of the object (mask 0 there) are outvoted by the others.
     pub mask_clamp: f32,
+    /// Weight of mask-loss rays outside the mask relative to those inside: below one, since "not the
+    /// object" there may also mean "hidden by the hand".
+    pub mask_negative_weight: f32,
     /// Laplacian smoothness of the SDF grid, on the voxels a step touches.
     pub weight_smooth: f32,
     /// Fraction of the steps over which NeuS's cosine is annealed from half-transparent to true.
@@ -47,22 +50,27 @@ pub struct TrainConfig {
 }
 
 impl Default for TrainConfig {
+    /// The fast preset. Measured choices (see the README): the SDF grid starts coarse (32^3) and is
+    /// upsampled, because a fine grid trained from the start gets noisy voxel by voxel; a Laplacian
+    /// pull keeps it smooth; rays outside the mask pull with 0.15 of the weight of rays inside,
+    /// because there "not the object" may mean "hidden by the hand".
     fn default() -> Self {
         Self {
-            steps: 3000,
+            steps: 1000,
             rays_per_step: 1024,
             samples_per_ray: 32,
-            fields: FieldConfig::default(),
-            upsample: vec![(1000, 128, 96), (2000, 192, 128)],
-            lr_sdf: 5e-3,
+            fields: FieldConfig { sdf_res: 32, ..FieldConfig::default() },
+            upsample: vec![(400, 64, 64), (700, 128, 96)],
+            lr_sdf: 3e-3,
             lr_colour: 2e-2,
             lr_mlp: 5e-3,
             lr_variance: 1e-3,
             warmup_steps: 100,
             weight_eikonal: 0.1,
             weight_mask: 5.0,
-            weight_smooth: 0.0,
             mask_clamp: 1e-4,
+            mask_negative_weight: 0.15,
+            weight_smooth: 1.0,
             anneal_fraction: 0.2,
             background_rays: 0.1,
             occupancy_every: 16,
@@ -99,6 +107,8 @@ struct RayJob {
     dir: Vector3<f32>,
     rgb: [f32; 3],
     inside_mask: bool,
+    /// No mask loss on this ray (it falls where an occluder may hide the object).
+    mask_unknown: bool,
     seed: u64,
 }
 
@@ -165,6 +175,7 @@ impl Worker {
 #[derive(Debug, Clone, Copy)]
 struct Scales {
     mask_clamp: f32,
+    mask_negative: f32,
     colour: f32,
     mask: f32,
     eikonal: f32,
@@ -183,6 +194,8 @@ pub struct Trainer {
     workers: Vec<Worker>,
     rng: ChaCha8Rng,
     pub step: usize,
+    /// Multiplies every learning rate; lowered after a divergence.
+    pub lr_scale: f32,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -208,6 +221,7 @@ impl Trainer {
             frames,
             rng,
             step: 0,
+            lr_scale: 1.0,
             config,
         };
         t.rebuild_workers();
@@ -238,7 +252,7 @@ impl Trainer {
                 self.rebuild_workers();
             }
         }
-        if self.step % self.config.occupancy_every.max(1) == 0 {
+        if self.step.is_multiple_of(self.config.occupancy_every.max(1)) {
             self.occupancy = Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band());
         }
         let jobs = self.draw_rays();
@@ -246,6 +260,7 @@ impl Trainer {
         let n = jobs.len().max(1);
         let scales = Scales {
             mask_clamp: self.config.mask_clamp.clamp(1e-6, 0.45),
+            mask_negative: self.config.mask_negative_weight.max(0.0),
             colour: 1.0 / inside as f32,
             mask: self.config.weight_mask / n as f32,
             eikonal: self.config.weight_eikonal / (n * 2 * self.config.samples_per_ray) as f32,
@@ -274,6 +289,17 @@ impl Trainer {
         stats
     }
 
+    /// Puts back fields saved earlier (after a divergence) with fresh optimiser state.
+    pub fn restore(&mut self, fields: Fields) {
+        self.fields = fields;
+        self.adam_sdf = Adam::new(self.fields.sdf.data.len());
+        self.adam_colour = Adam::new(self.fields.colour.data.len());
+        self.adam_mlp = Adam::new(self.fields.mlp.params.len());
+        self.adam_variance = Adam::new(1);
+        self.rebuild_workers();
+        self.occupancy = Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band());
+    }
+
     fn draw_rays(&mut self) -> Vec<RayJob> {
         let data = &self.data;
         let (w, h) = (data.camera.intrinsics.width as usize, data.camera.intrinsics.height as usize);
@@ -293,6 +319,7 @@ impl Trainer {
                     dir: rf.camera_to_object * data.directions[pixel],
                     rgb,
                     inside_mask: frame.mask[pixel],
+                    mask_unknown: frame.uncertain[pixel],
                     seed: self.rng.random(),
                 }
             })
@@ -300,7 +327,7 @@ impl Trainer {
     }
 
     fn apply_gradients(&mut self, inside: usize, rays: usize) -> StepStats {
-        let f = self.schedule().factor(self.step);
+        let f = self.schedule().factor(self.step) * self.lr_scale;
         let (first, rest) = self.workers.split_at_mut(1);
         let smooth = self.config.weight_smooth;
         let master = &mut first[0];
@@ -385,7 +412,9 @@ fn render_and_backprop(
     });
     if !hit {
         // Nothing to render: opacity 0. Right outside the mask; inside it there is no gradient to give.
-        w.mask_bce += f64::from(bce(0.0, target_opacity));
+        if !job.mask_unknown {
+            w.mask_bce += f64::from(bce(0.0, target_opacity));
+        }
         return;
     }
     let k = w.t.len();
@@ -421,9 +450,12 @@ fn render_and_backprop(
     }
     let c = scales.mask_clamp;
     let o = out.opacity.clamp(c, 1.0 - c);
-    w.mask_bce += f64::from(bce(o, target_opacity));
-    let d_opacity = if out.opacity > c && out.opacity < 1.0 - c {
-        scales.mask * (o - target_opacity) / (o * (1.0 - o))
+    if !job.mask_unknown {
+        w.mask_bce += f64::from(bce(o, target_opacity));
+    }
+    let d_opacity = if !job.mask_unknown && out.opacity > c && out.opacity < 1.0 - c {
+        let weight = if job.inside_mask { 1.0 } else { scales.mask_negative };
+        weight * scales.mask * (o - target_opacity) / (o * (1.0 - o))
     } else {
         0.0
     };

@@ -1,0 +1,38 @@
+//! `fmov demo`: reconstructs the bundled demo scan (known poses, fast preset) and scores it.
+
+use crate::{eval, reconstruct};
+use anyhow::{Result, bail};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scan to run on (default: the bundled `assets/demo_scan`).
+    #[arg(long)]
+    scan: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, default_value = "fmov-demo-output")]
+    out: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    let scan = args.scan.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/demo_scan"));
+    if !scan.is_dir() {
+        bail!("{}: the demo scan is not there; pass --scan with a scan folder", scan.display());
+    }
+    println!("fmov demo: reconstructing {} (known poses, fast preset)", scan.display());
+    reconstruct::run(&reconstruct::Args {
+        scan: scan.clone(),
+        out: args.out.clone(),
+        poses: Some(reconstruct::PoseSource::Gt),
+        preset: reconstruct::PresetArg::Fast,
+        threads: args.threads,
+        steps: None,
+        log_every: 0,
+        config: None,
+    })?;
+    eval::run(&eval::Args { scan, result: args.out.clone(), samples: 100_000 })
+}
