@@ -80,7 +80,11 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         ProgressStyle::with_template("{msg:10} {bar:30} {pos}/{len} [{elapsed} < {eta}] {prefix}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let cancel = AtomicBool::new(false);
+    // Ctrl-C stops between steps and checkpoints, instead of killing the process mid-write.
+    let cancel = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = cancel.clone();
+    // Only the first command of a process installs the handler (the demo runs one reconstruction).
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
     let mut on_progress = |p: Progress| match p {
         Progress::Phase(name) => bar.set_message(name),
         Progress::Step(s) => {
@@ -102,7 +106,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
         Progress::Warning(w) => bar.suspend(|| eprintln!("warning: {w}")),
     };
-    let result = reconstruct_known_poses(&scan, config.clone(), &mut on_progress, &cancel)?;
+    let checkpoint = args.out.join("checkpoint.bin");
+    let result = reconstruct_known_poses(&scan, config.clone(), Some(&checkpoint), &mut on_progress, &cancel)?;
     bar.finish_and_clear();
     result.mesh.save(&args.out.join("mesh.ply"))?;
     result.mesh.save(&args.out.join("mesh.obj"))?;

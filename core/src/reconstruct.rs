@@ -5,10 +5,12 @@ use crate::field::fields::EvalScratch;
 use crate::mesh::TriMesh;
 use crate::mesh::extract::{extract_surface, remove_floaters};
 use crate::scan::{Scan, ScanError};
+use crate::train::checkpoint;
 use crate::train::data::{DataError, Normalisation, RayFrame, TrainData};
 use crate::train::trainer::{StepStats, TrainConfig, Trainer};
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -20,12 +22,14 @@ pub enum ReconstructError {
     NoGroundTruthPoses { path: std::path::PathBuf },
     #[error("training diverged at step {step} (non-finite loss) and could not recover")]
     Diverged { step: usize },
-    #[error("cancelled at step {step}")]
+    #[error("cancelled at step {step}; the state is checkpointed: run the same command again to resume")]
     Cancelled { step: usize },
     #[error("the optimisation produced no surface (the SDF has no zero crossing); check the masks")]
     NoSurface,
     #[error(transparent)]
     Data(#[from] DataError),
+    #[error(transparent)]
+    Checkpoint(#[from] checkpoint::CheckpointError),
     #[error(transparent)]
     Scan(#[from] ScanError),
 }
@@ -40,17 +44,14 @@ pub enum Preset {
 }
 
 impl Preset {
+    /// Measured on the 100-frame hand-held mustard scans (README): longer training does not yet pay
+    /// off where a hand hides the object (the down-weighted mask lets bulges grow there), so
+    /// `default` runs the fast settings until that is fixed; `quality` trains twice as long.
     pub fn config(self) -> TrainConfig {
         let base = TrainConfig::default();
         match self {
-            Preset::Fast => base,
-            Preset::Default => TrainConfig { steps: 2000, upsample: vec![(500, 64, 64), (1000, 128, 96)], ..base },
-            Preset::Quality => TrainConfig {
-                steps: 4000,
-                rays_per_step: 2048,
-                upsample: vec![(800, 64, 64), (1600, 128, 96), (2800, 160, 128)],
-                ..base
-            },
+            Preset::Fast | Preset::Default => base,
+            Preset::Quality => TrainConfig { steps: 2000, upsample: vec![(500, 64, 64), (1000, 128, 96)], ..base },
         }
     }
 }
@@ -82,6 +83,18 @@ pub struct Reconstruction {
 }
 
 const SNAPSHOT_EVERY: usize = 100;
+/// Seconds of training between checkpoints.
+pub const CHECKPOINT_EVERY_S: f64 = 20.0;
+
+fn fingerprint(data: &TrainData) -> String {
+    let k = data.camera.intrinsics;
+    let areas: usize = data.frames.iter().map(|f| f.mask_area).sum();
+    format!("{} frames, {} x {}, fx {}, mask pixels {areas}", data.frames.len(), k.width, k.height, k.fx)
+}
+
+fn same_settings(a: &TrainConfig, b: &TrainConfig) -> bool {
+    serde_json::to_value(a).ok() == serde_json::to_value(b).ok()
+}
 const MAX_ROLLBACKS: usize = 3;
 
 fn fields_finite(trainer: &Trainer) -> bool {
@@ -90,9 +103,13 @@ fn fields_finite(trainer: &Trainer) -> bool {
 }
 
 /// Reconstructs the object of `scan` with its ground-truth poses held fixed.
+///
+/// With `checkpoint`, the state is saved there every [`CHECKPOINT_EVERY_S`] seconds and when cancelled,
+/// and a run that finds a checkpoint made with the same settings on the same data continues from it.
 pub fn reconstruct_known_poses(
     scan: &Scan,
     config: TrainConfig,
+    checkpoint: Option<&Path>,
     progress: &mut dyn FnMut(Progress),
     cancel: &AtomicBool,
 ) -> Result<Reconstruction, ReconstructError> {
@@ -118,7 +135,30 @@ pub fn reconstruct_known_poses(
     progress(Progress::Phase("training"));
     let t1 = Instant::now();
     let steps = config.steps;
-    let mut trainer = Trainer::new(config, Arc::new(data), frames);
+    let fingerprint = fingerprint(&data);
+    let data = Arc::new(data);
+    let mut trainer = match checkpoint.filter(|p| p.is_file()).map(checkpoint::load) {
+        Some(Ok(state)) if state.fingerprint == fingerprint && same_settings(&state.config, &config) => {
+            progress(Progress::Warning(format!("resuming from the checkpoint at step {}", state.step)));
+            Trainer::from_state(state, data, frames)
+        }
+        Some(Ok(_)) => {
+            progress(Progress::Warning("the checkpoint was made with other settings or data: starting afresh".into()));
+            Trainer::new(config, data, frames)
+        }
+        Some(Err(e)) => {
+            progress(Progress::Warning(format!("{e}: starting afresh")));
+            Trainer::new(config, data, frames)
+        }
+        None => Trainer::new(config, data, frames),
+    };
+    let mut last_save = Instant::now();
+    let save = |trainer: &Trainer| -> Result<(), ReconstructError> {
+        match checkpoint {
+            Some(path) => Ok(checkpoint::save(path, &trainer.state(&fingerprint))?),
+            None => Ok(()),
+        }
+    };
     let mut last = StepStats::default();
     let mut samples = 0usize;
     // Last state known to be good, for rolling back a divergence instead of producing garbage.
@@ -126,7 +166,12 @@ pub fn reconstruct_known_poses(
     let mut rollbacks = 0;
     while trainer.step < steps {
         if cancel.load(Ordering::Relaxed) {
+            save(&trainer)?;
             return Err(ReconstructError::Cancelled { step: trainer.step });
+        }
+        if last_save.elapsed().as_secs_f64() > CHECKPOINT_EVERY_S {
+            save(&trainer)?;
+            last_save = Instant::now();
         }
         let stats = trainer.step();
         if !stats.is_finite() || !fields_finite(&trainer) {
@@ -150,6 +195,10 @@ pub fn reconstruct_known_poses(
         progress(Progress::Step(stats));
     }
     let train_s = t1.elapsed().as_secs_f64();
+    if let Some(path) = checkpoint {
+        // The run is complete; a stale checkpoint would only confuse the next one.
+        let _ = std::fs::remove_file(path);
+    }
     phases.push(PhaseTime { phase: "training", wall_s: train_s });
 
     progress(Progress::Phase("meshing"));

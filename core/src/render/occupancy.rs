@@ -39,6 +39,23 @@ impl Occupancy {
         Self { cells, bits, occupied }
     }
 
+    /// The bits, for checkpoints.
+    pub fn bits(&self) -> &[bool] {
+        &self.bits
+    }
+
+    /// Rebuilds an occupancy grid from saved bits (`cells`^3 of them).
+    pub fn from_bits(cells: usize, bits: Vec<bool>) -> Option<Self> {
+        (bits.len() == cells * cells * cells && cells > 0).then(|| {
+            let occupied = bits.iter().filter(|b| **b).count();
+            Self { cells, bits, occupied }
+        })
+    }
+
+    pub fn cells(&self) -> usize {
+        self.cells
+    }
+
     #[inline]
     pub fn is_occupied(&self, x: &Vector3<f32>) -> bool {
         let n = self.cells as f32;

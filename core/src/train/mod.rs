@@ -1,5 +1,6 @@
 //! Optimisation: training data, Adam and its schedule, and the trainer (`step() -> StepStats`).
 
 pub mod adam;
+pub mod checkpoint;
 pub mod data;
 pub mod trainer;

@@ -192,7 +192,6 @@ pub struct Trainer {
     adam_mlp: Adam,
     adam_variance: Adam,
     workers: Vec<Worker>,
-    rng: ChaCha8Rng,
     pub step: usize,
     /// Multiplies every learning rate; lowered after a divergence.
     pub lr_scale: f32,
@@ -219,7 +218,6 @@ impl Trainer {
             fields,
             data,
             frames,
-            rng,
             step: 0,
             lr_scale: 1.0,
             config,
@@ -300,17 +298,51 @@ impl Trainer {
         self.occupancy = Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band());
     }
 
+    /// The optimiser's whole state, for a checkpoint.
+    pub fn state(&self, fingerprint: &str) -> super::checkpoint::TrainerState {
+        super::checkpoint::TrainerState {
+            step: self.step,
+            lr_scale: self.lr_scale,
+            config: self.config.clone(),
+            fingerprint: fingerprint.to_string(),
+            fields: self.fields.clone(),
+            adam: [self.adam_sdf.clone(), self.adam_colour.clone(), self.adam_mlp.clone(), self.adam_variance.clone()],
+            occupancy_cells: self.occupancy.cells(),
+            occupancy: self.occupancy.bits().to_vec(),
+        }
+    }
+
+    /// A trainer that continues from a checkpointed state.
+    pub fn from_state(state: super::checkpoint::TrainerState, data: Arc<TrainData>, frames: Vec<RayFrame>) -> Self {
+        let mut t = Self::new(state.config, data, frames);
+        let [sdf, colour, mlp, variance] = state.adam;
+        t.fields = state.fields;
+        t.adam_sdf = sdf;
+        t.adam_colour = colour;
+        t.adam_mlp = mlp;
+        t.adam_variance = variance;
+        t.step = state.step;
+        t.lr_scale = state.lr_scale;
+        t.rebuild_workers();
+        t.occupancy = Occupancy::from_bits(state.occupancy_cells, state.occupancy)
+            .unwrap_or_else(|| Occupancy::from_sdf(&t.fields.sdf, t.occupancy_band()));
+        t
+    }
+
     fn draw_rays(&mut self) -> Vec<RayJob> {
+        // Seeded by the step, so that a run resumed from a checkpoint draws the same rays.
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.config.seed ^ (self.step as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15));
         let data = &self.data;
         let (w, h) = (data.camera.intrinsics.width as usize, data.camera.intrinsics.height as usize);
         (0..self.config.rays_per_step)
             .map(|_| {
-                let f = data.usable[self.rng.random_range(0..data.usable.len())];
+                let f = data.usable[rng.random_range(0..data.usable.len())];
                 let frame = &data.frames[f];
-                let pixel = if self.rng.random::<f32>() < self.config.background_rays || frame.near_pixels.is_empty() {
-                    self.rng.random_range(0..w * h)
+                let pixel = if rng.random::<f32>() < self.config.background_rays || frame.near_pixels.is_empty() {
+                    rng.random_range(0..w * h)
                 } else {
-                    frame.near_pixels[self.rng.random_range(0..frame.near_pixels.len())] as usize
+                    frame.near_pixels[rng.random_range(0..frame.near_pixels.len())] as usize
                 };
                 let rf = &self.frames[f];
                 let rgb = frame.rgb[pixel].map(|c| f32::from(c) / 255.0);
@@ -320,7 +352,7 @@ impl Trainer {
                     rgb,
                     inside_mask: frame.mask[pixel],
                     mask_unknown: frame.uncertain[pixel],
-                    seed: self.rng.random(),
+                    seed: rng.random(),
                 }
             })
             .collect()
@@ -347,12 +379,16 @@ impl Trainer {
             add_laplacian_grad(&self.fields.sdf, &mut master.sdf_grad, smooth);
         }
         let c = &self.config;
+        // Adam moves every touched voxel by about the learning rate: keep that a fixed fraction of a
+        // cell as the grid is refined, or a fine grid turns noisy.
+        let cell_scale = (c.fields.sdf_res.max(2) - 1) as f32 / (self.fields.sdf.res - 1) as f32;
+        let lr_sdf = c.lr_sdf * f * cell_scale;
         self.adam_sdf.update_rows(
             &mut self.fields.sdf.data,
             &master.sdf_grad.grad,
             &master.sdf_grad.touched,
             1,
-            c.lr_sdf * f,
+            lr_sdf,
         );
         let ch = self.fields.colour.channels;
         self.adam_colour.update_rows(
