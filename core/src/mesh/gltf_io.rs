@@ -97,17 +97,7 @@ fn add_mesh(
             Some(ix) => ix.into_u32().collect(),
             None => (0..count as u32).collect(),
         };
-        for (t, tri) in indices.chunks_exact(3).enumerate() {
-            if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
-                return Err(MeshError::IndexOutOfRange {
-                    path: path.to_path_buf(),
-                    triangle: t,
-                    index: u64::from(index),
-                    count,
-                });
-            }
-            out.mesh.triangles.push([base + tri[0], base + tri[1], base + tri[2]]);
-        }
+        super::append_triangles(path, &mut out.mesh.triangles, &indices, base, count)?;
         match reader.read_tex_coords(0) {
             Some(tc) => out.uvs.extend(tc.into_f32()),
             None => out.all_uvs = false,

@@ -69,17 +69,7 @@ impl TriMesh {
         if self.triangles.is_empty() {
             return Err(MeshError::Empty { path: path.to_path_buf() });
         }
-        let count = self.positions.len();
-        for (t, tri) in self.triangles.iter().enumerate() {
-            if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
-                return Err(MeshError::IndexOutOfRange {
-                    path: path.to_path_buf(),
-                    triangle: t,
-                    index: u64::from(index),
-                    count,
-                });
-            }
-        }
+        append_triangles(path, &mut Vec::new(), self.triangles.as_flattened(), 0, self.positions.len())?;
         if let Some(vertex) = self.positions.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
             return Err(MeshError::NonFinite { path: path.to_path_buf(), vertex });
         }
@@ -171,6 +161,29 @@ impl TriMesh {
             })
             .collect()
     }
+}
+
+/// Appends the triangles of flat `indices` (local to a part with `count` vertices) shifted by `base`,
+/// rejecting any index beyond the part.
+fn append_triangles(
+    path: &Path,
+    out: &mut Vec<[u32; 3]>,
+    indices: &[u32],
+    base: u32,
+    count: usize,
+) -> Result<(), MeshError> {
+    for (t, tri) in indices.chunks_exact(3).enumerate() {
+        if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
+            return Err(MeshError::IndexOutOfRange {
+                path: path.to_path_buf(),
+                triangle: t,
+                index: u64::from(index),
+                count,
+            });
+        }
+        out.push([base + tri[0], base + tri[1], base + tri[2]]);
+    }
+    Ok(())
 }
 
 pub fn triangle_area(tri: &[Point3<f64>; 3]) -> f64 {

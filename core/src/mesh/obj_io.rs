@@ -32,17 +32,7 @@ pub(super) fn read_obj(path: &Path) -> Result<TriMesh, MeshError> {
         mesh.positions.extend(
             m.positions.chunks_exact(3).map(|p| Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))),
         );
-        for (t, tri) in m.indices.chunks_exact(3).enumerate() {
-            if let Some(&index) = tri.iter().find(|&&i| i as usize >= count) {
-                return Err(MeshError::IndexOutOfRange {
-                    path: path.to_path_buf(),
-                    triangle: t,
-                    index: u64::from(index),
-                    count,
-                });
-            }
-            mesh.triangles.push([base + tri[0], base + tri[1], base + tri[2]]);
-        }
+        super::append_triangles(path, &mut mesh.triangles, &m.indices, base, count)?;
         if m.texcoords.len() == count * 2 {
             // OBJ's v axis points up; ours (glTF's) points down.
             uvs.extend(m.texcoords.chunks_exact(2).map(|t| [t[0], 1.0 - t[1]]));

@@ -42,43 +42,33 @@ impl Adam {
 
     /// One dense update of all parameters.
     pub fn update(&mut self, params: &mut [f32], grad: &[f32], lr: f32) {
-        self.step += 1;
-        let (c1, c2) = self.corrections();
-        for i in 0..params.len() {
-            Self::update_one(
-                &mut self.m[i],
-                &mut self.v[i],
-                &mut params[i],
-                grad[i],
-                lr,
-                self.beta1,
-                self.beta2,
-                self.eps,
-                c1,
-                c2,
-            );
-        }
+        self.step_entries(params, grad, lr, std::iter::once(0..params.len()));
     }
 
     /// Update of the parameters in `rows` only (`row_len` parameters per row, e.g. a voxel's channels).
     pub fn update_rows(&mut self, params: &mut [f32], grad: &[f32], rows: &[u32], row_len: usize, lr: f32) {
+        let ranges = rows.iter().map(|&r| r as usize * row_len..(r as usize + 1) * row_len);
+        self.step_entries(params, grad, lr, ranges);
+    }
+
+    fn step_entries(
+        &mut self,
+        params: &mut [f32],
+        grad: &[f32],
+        lr: f32,
+        ranges: impl Iterator<Item = std::ops::Range<usize>>,
+    ) {
         self.step += 1;
         let (c1, c2) = self.corrections();
-        for &r in rows {
-            let base = r as usize * row_len;
-            for i in base..base + row_len {
-                Self::update_one(
-                    &mut self.m[i],
-                    &mut self.v[i],
-                    &mut params[i],
-                    grad[i],
-                    lr,
-                    self.beta1,
-                    self.beta2,
-                    self.eps,
-                    c1,
-                    c2,
-                );
+        let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
+        for range in ranges {
+            for i in range {
+                let g = grad[i];
+                let m = &mut self.m[i];
+                let v = &mut self.v[i];
+                *m = b1 * *m + (1.0 - b1) * g;
+                *v = b2 * *v + (1.0 - b2) * g * g;
+                params[i] -= lr * (*m / c1) / ((*v / c2).sqrt() + eps);
             }
         }
     }
@@ -86,25 +76,6 @@ impl Adam {
     fn corrections(&self) -> (f32, f32) {
         let t = self.step as i32;
         (1.0 - self.beta1.powi(t), 1.0 - self.beta2.powi(t))
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    #[inline]
-    fn update_one(
-        m: &mut f32,
-        v: &mut f32,
-        p: &mut f32,
-        g: f32,
-        lr: f32,
-        b1: f32,
-        b2: f32,
-        eps: f32,
-        c1: f32,
-        c2: f32,
-    ) {
-        *m = b1 * *m + (1.0 - b1) * g;
-        *v = b2 * *v + (1.0 - b2) * g * g;
-        *p -= lr * (*m / c1) / ((*v / c2).sqrt() + eps);
     }
 }
 
