@@ -3,4 +3,5 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod data;
+mod ray;
 pub mod trainer;

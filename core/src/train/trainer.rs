@@ -4,13 +4,11 @@
 
 use super::adam::{Adam, Schedule};
 use super::data::{RayFrame, TrainData};
-use crate::field::fields::{EvalScratch, FieldConfig, Fields, PointEval};
+use super::ray::{RayJob, Scales, Worker, render_and_backprop};
+use crate::field::fields::{FieldConfig, Fields};
 use crate::field::grid::GridGrad;
-use crate::field::mlp::MlpScratch;
-use crate::render::neus::{Sample, SampleGrad, SampleState, composite, composite_backward};
-use crate::render::occupancy::{Occupancy, sphere_bounds};
-use crate::render::sampler::{SamplerConfig, SamplerScratch, sample_ray};
-use nalgebra::Vector3;
+use crate::render::occupancy::Occupancy;
+use crate::render::sampler::SamplerConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -98,87 +96,6 @@ impl StepStats {
     pub fn is_finite(&self) -> bool {
         self.loss.is_finite() && self.inv_s.is_finite()
     }
-}
-
-/// A ray to render: where it comes from and what it should see.
-#[derive(Debug, Clone, Copy)]
-struct RayJob {
-    origin: Vector3<f32>,
-    dir: Vector3<f32>,
-    rgb: [f32; 3],
-    inside_mask: bool,
-    /// No mask loss on this ray (it falls where an occluder may hide the object).
-    mask_unknown: bool,
-    seed: u64,
-}
-
-/// Per-thread state: gradient accumulators and scratch buffers.
-#[derive(Debug, Clone)]
-struct Worker {
-    sdf_grad: GridGrad,
-    colour_grad: GridGrad,
-    mlp_grad: Vec<f32>,
-    d_variance: f32,
-    colour_l1: f64,
-    mask_bce: f64,
-    eikonal: f64,
-    samples: usize,
-    eval: EvalScratch,
-    mlp_scratch: Vec<MlpScratch>,
-    sampler: SamplerScratch,
-    t: Vec<f32>,
-    delta: Vec<f32>,
-    points: Vec<PointEval>,
-    neus: Vec<Sample>,
-    states: Vec<SampleState>,
-    grads: Vec<SampleGrad>,
-    d_input: Vec<f32>,
-}
-
-impl Worker {
-    fn new(fields: &Fields, samples: usize) -> Self {
-        Self {
-            sdf_grad: GridGrad::new(&fields.sdf),
-            colour_grad: GridGrad::new(&fields.colour),
-            mlp_grad: vec![0.0; fields.mlp.params.len()],
-            d_variance: 0.0,
-            colour_l1: 0.0,
-            mask_bce: 0.0,
-            eikonal: 0.0,
-            samples: 0,
-            eval: EvalScratch::new(fields),
-            mlp_scratch: Vec::new(),
-            sampler: SamplerScratch::default(),
-            t: Vec::with_capacity(samples),
-            delta: Vec::with_capacity(samples),
-            points: Vec::with_capacity(samples),
-            neus: Vec::with_capacity(samples),
-            states: Vec::with_capacity(samples),
-            grads: Vec::with_capacity(samples),
-            d_input: vec![0.0; fields.mlp.input_size()],
-        }
-    }
-
-    fn reset(&mut self) {
-        self.sdf_grad.clear();
-        self.colour_grad.clear();
-        self.mlp_grad.iter_mut().for_each(|g| *g = 0.0);
-        self.d_variance = 0.0;
-        self.colour_l1 = 0.0;
-        self.mask_bce = 0.0;
-        self.eikonal = 0.0;
-        self.samples = 0;
-    }
-}
-
-/// Loss weights normalised per ray / per sample for this batch.
-#[derive(Debug, Clone, Copy)]
-struct Scales {
-    mask_clamp: f32,
-    mask_negative: f32,
-    colour: f32,
-    mask: f32,
-    eikonal: f32,
 }
 
 pub struct Trainer {
@@ -418,111 +335,6 @@ impl Trainer {
             lr_factor: f,
         }
     }
-}
-
-/// Renders one ray, adds its losses and back-propagates them into the worker's accumulators.
-fn render_and_backprop(
-    fields: &Fields,
-    occupancy: &Occupancy,
-    sampler: &SamplerConfig,
-    anneal: f32,
-    job: &RayJob,
-    scales: &Scales,
-    w: &mut Worker,
-) {
-    let target_opacity = if job.inside_mask { 1.0 } else { 0.0 };
-    let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
-    let hit = sphere_bounds(&job.origin, &job.dir, 1.0).is_some_and(|bounds| {
-        sample_ray(
-            fields,
-            occupancy,
-            &job.origin,
-            &job.dir,
-            bounds,
-            sampler,
-            &mut rng,
-            &mut w.sampler,
-            &mut w.t,
-            &mut w.delta,
-        )
-    });
-    if !hit {
-        // Nothing to render: opacity 0. Right outside the mask; inside it there is no gradient to give.
-        if !job.mask_unknown {
-            w.mask_bce += f64::from(bce(0.0, target_opacity));
-        }
-        return;
-    }
-    let k = w.t.len();
-    // Buffers grow to the longest ray seen, then stay (no allocation in the steady state).
-    if w.mlp_scratch.len() < k {
-        w.mlp_scratch.resize(k, fields.mlp.scratch());
-        w.states.resize(k, SampleState::default());
-        w.grads.resize(k, SampleGrad::default());
-    }
-    w.points.clear();
-    w.neus.clear();
-    for i in 0..k {
-        let x = job.origin + job.dir * w.t[i];
-        let p = fields.eval(&x, &job.dir, &mut w.eval);
-        std::mem::swap(&mut w.mlp_scratch[i], &mut w.eval.mlp);
-        w.neus.push(Sample { sdf: p.sdf, cos: job.dir.dot(&p.gradient), delta: w.delta[i], rgb: p.rgb });
-        w.points.push(p);
-    }
-    w.samples += k;
-    let inv_s = fields.inv_s();
-    let out = composite(&w.neus, inv_s, anneal, &mut w.states[..k]);
-
-    // Losses and their gradients with respect to the ray's colour and opacity.
-    let mut d_rgb = [0.0; 3];
-    if job.inside_mask {
-        let mut l1 = 0.0;
-        for c in 0..3 {
-            let e = out.rgb[c] - job.rgb[c];
-            l1 += e.abs() / 3.0;
-            d_rgb[c] = e.signum() / 3.0 * scales.colour;
-        }
-        w.colour_l1 += f64::from(l1);
-    }
-    let c = scales.mask_clamp;
-    let o = out.opacity.clamp(c, 1.0 - c);
-    if !job.mask_unknown {
-        w.mask_bce += f64::from(bce(o, target_opacity));
-    }
-    let d_opacity = if !job.mask_unknown && out.opacity > c && out.opacity < 1.0 - c {
-        let weight = if job.inside_mask { 1.0 } else { scales.mask_negative };
-        weight * scales.mask * (o - target_opacity) / (o * (1.0 - o))
-    } else {
-        0.0
-    };
-    let d_inv_s = composite_backward(&w.neus, inv_s, anneal, &w.states[..k], d_rgb, d_opacity, &mut w.grads[..k]);
-    if inv_s < 1.0e4 {
-        w.d_variance += d_inv_s * 10.0 * inv_s;
-    }
-
-    let f = fields.colour.channels;
-    for i in 0..k {
-        let p = &w.points[i];
-        let g = p.gradient;
-        let norm = g.norm().max(1e-6);
-        let eik = norm - 1.0;
-        w.eikonal += f64::from(eik * eik);
-        let mut d_g = g * (scales.eikonal * 2.0 * eik / norm);
-        d_g += job.dir * w.grads[i].cos;
-        // Colour MLP: back to the features, the normal and (ignored) the view direction.
-        let d_out = w.grads[i].rgb;
-        fields.mlp.backward(&mut w.mlp_scratch[i], &d_out, &mut w.mlp_grad, &mut w.d_input);
-        let n = g / norm;
-        let d_n = Vector3::new(w.d_input[f], w.d_input[f + 1], w.d_input[f + 2]);
-        d_g += (d_n - n * n.dot(&d_n)) / norm;
-        w.sdf_grad.add_value_and_gradient(&p.sdf_cell, 0, w.grads[i].sdf, &d_g);
-        w.colour_grad.add_values(&p.colour_cell, &w.d_input[..f]);
-    }
-}
-
-fn bce(opacity: f32, target: f32) -> f32 {
-    let o = opacity.clamp(1e-4, 1.0 - 1e-4);
-    -(target * o.ln() + (1.0 - target) * (1.0 - o).ln())
 }
 
 /// Gradient of (weight / 2) sum_v |V_v - mean of its 6 neighbours|^2 over the touched voxels

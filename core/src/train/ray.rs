@@ -1,0 +1,306 @@
+//! One ray through the fields: render it (NeuS), add its losses, back-propagate them by hand into a
+//! worker's gradient accumulators. Optionally also the gradient with respect to the ray's origin and
+//! direction, through which camera poses are optimised.
+
+use crate::field::fields::{EvalScratch, Fields, PointEval};
+use crate::field::grid::{GridGrad, values_spatial_grad};
+use crate::field::mlp::MlpScratch;
+use crate::render::neus::{Sample, SampleGrad, SampleState, composite, composite_backward};
+use crate::render::occupancy::{Occupancy, sphere_bounds};
+use crate::render::sampler::{SamplerConfig, SamplerScratch, sample_ray};
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// A ray to render: where it comes from and what it should see.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct RayJob {
+    pub(super) origin: Vector3<f32>,
+    pub(super) dir: Vector3<f32>,
+    pub(super) rgb: [f32; 3],
+    pub(super) inside_mask: bool,
+    /// No mask loss on this ray (it falls where an occluder may hide the object).
+    pub(super) mask_unknown: bool,
+    pub(super) seed: u64,
+}
+
+/// Per-thread state: gradient accumulators and scratch buffers.
+#[derive(Debug, Clone)]
+pub(super) struct Worker {
+    pub(super) sdf_grad: GridGrad,
+    pub(super) colour_grad: GridGrad,
+    pub(super) mlp_grad: Vec<f32>,
+    pub(super) d_variance: f32,
+    pub(super) colour_l1: f64,
+    pub(super) mask_bce: f64,
+    pub(super) eikonal: f64,
+    pub(super) samples: usize,
+    pub(super) eval: EvalScratch,
+    pub(super) mlp_scratch: Vec<MlpScratch>,
+    pub(super) sampler: SamplerScratch,
+    pub(super) t: Vec<f32>,
+    pub(super) delta: Vec<f32>,
+    pub(super) points: Vec<PointEval>,
+    pub(super) neus: Vec<Sample>,
+    pub(super) states: Vec<SampleState>,
+    pub(super) grads: Vec<SampleGrad>,
+    pub(super) d_input: Vec<f32>,
+}
+
+impl Worker {
+    pub(super) fn new(fields: &Fields, samples: usize) -> Self {
+        Self {
+            sdf_grad: GridGrad::new(&fields.sdf),
+            colour_grad: GridGrad::new(&fields.colour),
+            mlp_grad: vec![0.0; fields.mlp.params.len()],
+            d_variance: 0.0,
+            colour_l1: 0.0,
+            mask_bce: 0.0,
+            eikonal: 0.0,
+            samples: 0,
+            eval: EvalScratch::new(fields),
+            mlp_scratch: Vec::new(),
+            sampler: SamplerScratch::default(),
+            t: Vec::with_capacity(samples),
+            delta: Vec::with_capacity(samples),
+            points: Vec::with_capacity(samples),
+            neus: Vec::with_capacity(samples),
+            states: Vec::with_capacity(samples),
+            grads: Vec::with_capacity(samples),
+            d_input: vec![0.0; fields.mlp.input_size()],
+        }
+    }
+
+    pub(super) fn reset(&mut self) {
+        self.sdf_grad.clear();
+        self.colour_grad.clear();
+        self.mlp_grad.iter_mut().for_each(|g| *g = 0.0);
+        self.d_variance = 0.0;
+        self.colour_l1 = 0.0;
+        self.mask_bce = 0.0;
+        self.eikonal = 0.0;
+        self.samples = 0;
+    }
+}
+
+/// Loss weights normalised per ray / per sample for this batch.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Scales {
+    pub(super) mask_clamp: f32,
+    pub(super) mask_negative: f32,
+    pub(super) colour: f32,
+    pub(super) mask: f32,
+    pub(super) eikonal: f32,
+}
+
+/// Renders one ray, adds its losses and back-propagates them into the worker's accumulators.
+pub(super) fn render_and_backprop(
+    fields: &Fields,
+    occupancy: &Occupancy,
+    sampler: &SamplerConfig,
+    anneal: f32,
+    job: &RayJob,
+    scales: &Scales,
+    w: &mut Worker,
+) {
+    let target_opacity = if job.inside_mask { 1.0 } else { 0.0 };
+    let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
+    let hit = sphere_bounds(&job.origin, &job.dir, 1.0).is_some_and(|bounds| {
+        sample_ray(
+            fields,
+            occupancy,
+            &job.origin,
+            &job.dir,
+            bounds,
+            sampler,
+            &mut rng,
+            &mut w.sampler,
+            &mut w.t,
+            &mut w.delta,
+        )
+    });
+    if !hit {
+        // Nothing to render: opacity 0. Right outside the mask; inside it there is no gradient to give.
+        if !job.mask_unknown {
+            w.mask_bce += f64::from(bce(0.0, target_opacity));
+        }
+        return;
+    }
+    render_samples(fields, anneal, job, scales, w, None);
+}
+
+/// Gradient of a ray's losses with respect to its origin and direction (normalised object frame).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RayGrad {
+    pub origin: Vector3<f32>,
+    pub dir: Vector3<f32>,
+}
+
+/// Renders the ray at the distances already in `w.t` / `w.delta`, adds its losses and back-propagates
+/// them; with `ray_grad`, also accumulates the gradient with respect to the ray itself (the sample
+/// distances are held fixed, as the sampler's choices are).
+pub(super) fn render_samples(
+    fields: &Fields,
+    anneal: f32,
+    job: &RayJob,
+    scales: &Scales,
+    w: &mut Worker,
+    mut ray_grad: Option<&mut RayGrad>,
+) {
+    let target_opacity = if job.inside_mask { 1.0 } else { 0.0 };
+    let k = w.t.len();
+    // Buffers grow to the longest ray seen, then stay (no allocation in the steady state).
+    if w.mlp_scratch.len() < k {
+        w.mlp_scratch.resize(k, fields.mlp.scratch());
+        w.states.resize(k, SampleState::default());
+        w.grads.resize(k, SampleGrad::default());
+    }
+    w.points.clear();
+    w.neus.clear();
+    for i in 0..k {
+        let x = job.origin + job.dir * w.t[i];
+        let p = fields.eval(&x, &job.dir, &mut w.eval);
+        std::mem::swap(&mut w.mlp_scratch[i], &mut w.eval.mlp);
+        w.neus.push(Sample { sdf: p.sdf, cos: job.dir.dot(&p.gradient), delta: w.delta[i], rgb: p.rgb });
+        w.points.push(p);
+    }
+    w.samples += k;
+    let inv_s = fields.inv_s();
+    let out = composite(&w.neus, inv_s, anneal, &mut w.states[..k]);
+
+    // Losses and their gradients with respect to the ray's colour and opacity.
+    let mut d_rgb = [0.0; 3];
+    if job.inside_mask {
+        let mut l1 = 0.0;
+        for c in 0..3 {
+            let e = out.rgb[c] - job.rgb[c];
+            l1 += e.abs() / 3.0;
+            d_rgb[c] = e.signum() / 3.0 * scales.colour;
+        }
+        w.colour_l1 += f64::from(l1);
+    }
+    let c = scales.mask_clamp;
+    let o = out.opacity.clamp(c, 1.0 - c);
+    if !job.mask_unknown {
+        w.mask_bce += f64::from(bce(o, target_opacity));
+    }
+    let d_opacity = if !job.mask_unknown && out.opacity > c && out.opacity < 1.0 - c {
+        let weight = if job.inside_mask { 1.0 } else { scales.mask_negative };
+        weight * scales.mask * (o - target_opacity) / (o * (1.0 - o))
+    } else {
+        0.0
+    };
+    let d_inv_s = composite_backward(&w.neus, inv_s, anneal, &w.states[..k], d_rgb, d_opacity, &mut w.grads[..k]);
+    if inv_s < 1.0e4 {
+        w.d_variance += d_inv_s * 10.0 * inv_s;
+    }
+
+    let f = fields.colour.channels;
+    for i in 0..k {
+        let p = &w.points[i];
+        let g = p.gradient;
+        let norm = g.norm().max(1e-6);
+        let eik = norm - 1.0;
+        w.eikonal += f64::from(eik * eik);
+        let mut d_g = g * (scales.eikonal * 2.0 * eik / norm);
+        d_g += job.dir * w.grads[i].cos;
+        // Colour MLP: back to the features, the normal and (ignored) the view direction.
+        let d_out = w.grads[i].rgb;
+        fields.mlp.backward(&mut w.mlp_scratch[i], &d_out, &mut w.mlp_grad, &mut w.d_input);
+        let n = g / norm;
+        let d_n = Vector3::new(w.d_input[f], w.d_input[f + 1], w.d_input[f + 2]);
+        d_g += (d_n - n * n.dot(&d_n)) / norm;
+        w.sdf_grad.add_value_and_gradient(&p.sdf_cell, 0, w.grads[i].sdf, &d_g);
+        w.colour_grad.add_values(&p.colour_cell, &w.d_input[..f]);
+        if let Some(rg) = ray_grad.as_deref_mut() {
+            // x = origin + t dir: through the SDF value, its gradient (Hessian) and the colour features.
+            let d_x = g * w.grads[i].sdf
+                + fields.sdf.hessian(&p.sdf_cell, 0) * d_g
+                + values_spatial_grad(&fields.colour, &p.colour_cell, &w.d_input[..f]);
+            rg.origin += d_x;
+            // The direction also enters the cosine and the colour MLP's view input directly.
+            let d_view = Vector3::new(w.d_input[f + 3], w.d_input[f + 4], w.d_input[f + 5]);
+            rg.dir += d_x * w.t[i] + g * w.grads[i].cos + d_view;
+        }
+    }
+}
+
+pub(super) fn bce(opacity: f32, target: f32) -> f32 {
+    let o = opacity.clamp(1e-4, 1.0 - 1e-4);
+    -(target * o.ln() + (1.0 - target) * (1.0 - o).ln())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::field::fields::FieldConfig;
+    use rand::SeedableRng;
+
+    fn setup() -> (Fields, Worker, RayJob) {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let config = FieldConfig { sdf_res: 24, colour_res: 12, ..FieldConfig::default() };
+        let mut fields = Fields::new(&config, &mut rng);
+        // A bumpy sphere and smoothly varying colour features, so every term has a gradient.
+        fields.sdf = crate::field::grid::Grid::new(24, 1, |p| {
+            vec![
+                (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 0.5 + 0.05 * (3.0 * p[0]).sin() * (2.0 * p[1]).cos(),
+            ]
+        });
+        fields.colour = crate::field::grid::Grid::new(12, config.colour_features, |p| {
+            (0..config.colour_features).map(|c| (p[0] * (c as f32 + 1.0) + p[1] - 0.5 * p[2]).sin()).collect()
+        });
+        let w = Worker::new(&fields, 32);
+        let job = RayJob {
+            origin: Vector3::new(0.12, -0.21, -2.5),
+            dir: Vector3::new(0.03, 0.08, 1.0).normalize(),
+            rgb: [0.3, 0.5, 0.7],
+            inside_mask: true,
+            mask_unknown: false,
+            seed: 1,
+        };
+        (fields, w, job)
+    }
+
+    fn loss(fields: &Fields, w: &mut Worker, job: &RayJob, t: &[f32], grad: Option<&mut RayGrad>) -> f64 {
+        let scales = Scales { mask_clamp: 1e-4, mask_negative: 1.0, colour: 1.0, mask: 1.0, eikonal: 1.0 };
+        w.reset();
+        w.t.clear();
+        w.t.extend_from_slice(t);
+        w.delta.clear();
+        w.delta.extend(t.windows(2).map(|p| p[1] - p[0]).chain(std::iter::once(0.02)));
+        render_samples(fields, 0.7, job, &scales, w, grad);
+        w.colour_l1 + w.mask_bce + w.eikonal
+    }
+
+    /// The ray gradient (what pose optimisation consumes) against central differences.
+    #[test]
+    fn ray_gradient_matches_finite_differences() {
+        let (fields, mut w, job) = setup();
+        let t: Vec<f32> = (0..40).map(|i| 1.8 + 1.4 * i as f32 / 40.0).collect();
+        let mut grad = RayGrad::default();
+        let base = loss(&fields, &mut w, &job, &t, Some(&mut grad));
+        assert!(base.is_finite());
+        // Trilinear interpolation has kinks at cell faces (the gradient jumps there): a sample crossing
+        // one spoils the difference on that side, so each side is tried and one of them must agree.
+        let h = 1e-4_f32;
+        for axis in 0..3 {
+            for (which, analytic) in [("origin", grad.origin[axis]), ("dir", grad.dir[axis])] {
+                let shifted = |s: f32| {
+                    let mut j = job;
+                    if which == "origin" {
+                        j.origin[axis] += s
+                    } else {
+                        j.dir[axis] += s
+                    }
+                    j
+                };
+                let forward = (loss(&fields, &mut w, &shifted(h), &t, None) - base) / f64::from(h);
+                let backward = (base - loss(&fields, &mut w, &shifted(-h), &t, None)) / f64::from(h);
+                let a = f64::from(analytic);
+                let tol = 0.03 * a.abs() + 5e-3;
+                let ok = (forward - a).abs() < tol || (backward - a).abs() < tol;
+                assert!(ok, "{which}[{axis}]: differences {forward} / {backward} vs analytic {a}");
+            }
+        }
+    }
+}
