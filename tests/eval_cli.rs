@@ -30,23 +30,7 @@ fn write_result(scan_dir: &Path, out: &Path, sim: &Similarity3<f64>, missing: &[
 fn eval_scores_ground_truth_in_another_frame_and_scale_as_perfect() {
     let dir = tempfile::tempdir().expect("tempdir");
     let scan = dir.path().join("scan");
-    let o = fmov(&[
-        "synth",
-        path_str(&mustard_obj()),
-        "--out",
-        path_str(&scan),
-        "--frames",
-        "20",
-        "--width",
-        "320",
-        "--height",
-        "240",
-        "--focal",
-        "307",
-        "--seed",
-        "2",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    synth_mustard(&scan, &["--frames", "20", "--width", "320", "--height", "240", "--focal", "307", "--seed", "2"]);
     let result = dir.path().join("result");
     let sim = Similarity3::from_parts(
         Translation3::new(1.0, -2.0, 0.5),
@@ -57,8 +41,7 @@ fn eval_scores_ground_truth_in_another_frame_and_scale_as_perfect() {
     let o = fmov(&["eval", "--scan", path_str(&scan), "--result", path_str(&result)]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("frames estimated   20 of 20"), "{}", stdout(&o));
-    let metrics: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(result.join("metrics.json")).expect("metrics")).expect("json");
+    let metrics: serde_json::Value = read_json(&result.join("metrics.json"));
     for key in [
         "hd_rmse_mm",
         "hd_pred_to_gt_mm",
@@ -81,8 +64,7 @@ fn eval_scores_ground_truth_in_another_frame_and_scale_as_perfect() {
     let o = fmov(&["eval", "--scan", path_str(&scan), "--result", path_str(&result)]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("frames estimated   16 of 20"), "{}", stdout(&o));
-    let metrics: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(result.join("metrics.json")).expect("metrics")).expect("json");
+    let metrics: serde_json::Value = read_json(&result.join("metrics.json"));
     let auc = metrics["auc_ate"].as_f64().expect("auc");
     assert!((auc - 8.0).abs() < 1e-3, "{auc}");
 }
@@ -91,21 +73,7 @@ fn eval_scores_ground_truth_in_another_frame_and_scale_as_perfect() {
 fn eval_rejects_bad_results_cleanly() {
     let dir = tempfile::tempdir().expect("tempdir");
     let scan = dir.path().join("scan");
-    let o = fmov(&[
-        "synth",
-        path_str(&mustard_obj()),
-        "--out",
-        path_str(&scan),
-        "--frames",
-        "4",
-        "--width",
-        "64",
-        "--height",
-        "48",
-        "--focal",
-        "61",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    synth_mustard(&scan, &["--frames", "4", "--width", "64", "--height", "48", "--focal", "61"]);
     let result = dir.path().join("result");
     std::fs::create_dir_all(&result).expect("mkdir");
     let err = assert_clean_failure(&fmov(&["eval", "--scan", path_str(&scan), "--result", path_str(&result)]));

@@ -14,22 +14,7 @@ fn reconstructed_glb_passes_the_khronos_validator() {
     };
     let tmp = tempfile::tempdir().expect("tempdir");
     let scan = tmp.path().join("scan");
-    let mesh = mustard_obj();
-    let o = fmov(&[
-        "synth",
-        path_str(&mesh),
-        "--out",
-        path_str(&scan),
-        "--frames",
-        "12",
-        "--width",
-        "160",
-        "--height",
-        "120",
-        "--focal",
-        "154",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    synth_mustard(&scan, &["--frames", "12", "--width", "160", "--height", "120", "--focal", "154"]);
     let out = tmp.path().join("out");
     let o = fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--poses", "gt", "--steps", "150"]);
     assert!(o.status.success(), "{}", stderr(&o));

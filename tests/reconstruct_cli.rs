@@ -5,12 +5,9 @@ use common::*;
 
 fn small_scan(dir: &std::path::Path, extra: &[&str]) -> std::path::PathBuf {
     let scan = dir.join("scan");
-    let mesh = mustard_obj();
-    let mut args = vec!["synth", path_str(&mesh), "--out", path_str(&scan), "--frames", "40", "--seed", "5"];
-    args.extend_from_slice(&["--width", "320", "--height", "240", "--focal", "307"]);
+    let mut args = vec!["--frames", "40", "--seed", "5", "--width", "320", "--height", "240", "--focal", "307"];
     args.extend_from_slice(extra);
-    let o = fmov(&args);
-    assert!(o.status.success(), "{}", stderr(&o));
+    synth_mustard(&scan, &args);
     scan
 }
 
@@ -24,14 +21,12 @@ fn known_pose_reconstruction_is_accurate_and_complete() {
     for f in ["mesh.glb", "mesh.ply", "mesh.obj", "poses.json", "report.json"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).expect("report")).expect("json");
+    let report: serde_json::Value = read_json(&out.join("report.json"));
     assert!(report["wall_s"].as_f64().is_some_and(|w| w > 0.0));
     assert!(report["samples_per_second"].as_f64().is_some_and(|s| s > 0.0));
     let o = fmov(&["eval", "--scan", path_str(&scan), "--result", path_str(&out), "--samples", "30000"]);
     assert!(o.status.success(), "{}", stderr(&o));
-    let metrics: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).expect("metrics")).expect("json");
+    let metrics: serde_json::Value = read_json(&out.join("metrics.json"));
     let hd = metrics["hd_rmse_mm"].as_f64().expect("hd");
     println!("hd_rmse_mm {hd:.3}");
     // A 40-frame, 320 x 240 scan (half the resolution of the benchmark scans): a few millimetres.

@@ -74,20 +74,8 @@ fn synth_full_scan_is_fast_valid_and_consistent_with_ground_truth() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("s");
     let start = Instant::now();
-    let o = fmov(&[
-        "synth",
-        path_str(&mustard_obj()),
-        "--out",
-        path_str(&out),
-        "--frames",
-        "100",
-        "--seed",
-        "1",
-        "--occluder",
-        "--moving-camera",
-    ]);
+    synth_mustard(&out, &["--frames", "100", "--seed", "1", "--occluder", "--moving-camera"]);
     let seconds = start.elapsed().as_secs_f64();
-    assert!(o.status.success(), "{}", stderr(&o));
     assert!(seconds < 20.0, "took {seconds:.1} s");
     let check = fmov(&["check", path_str(&out)]);
     assert!(check.status.success(), "{}", stderr(&check));
@@ -114,18 +102,7 @@ fn synth_full_scan_is_fast_valid_and_consistent_with_ground_truth() {
 fn masks_without_occluder_match_the_projected_silhouette() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().join("s");
-    let o = fmov(&[
-        "synth",
-        path_str(&mustard_obj()),
-        "--out",
-        path_str(&out),
-        "--frames",
-        "8",
-        "--seed",
-        "4",
-        "--moving-camera",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    synth_mustard(&out, &["--frames", "8", "--seed", "4", "--moving-camera"]);
     let scan = Scan::open(&out).expect("open");
     for (i, a) in mask_agreement(&scan).iter().enumerate() {
         let iou = 1.0 / (1.0 / a.precision + 1.0 / a.recall - 1.0);
@@ -149,21 +126,7 @@ fn synth_rejects_bad_input_cleanly() {
     let err =
         assert_clean_failure(&fmov(&["synth", path_str(&mustard_obj()), "--out", path_str(&out), "--width", "100000"]));
     assert!(err.contains("100000 x 480"), "{err}");
-    let o = fmov(&[
-        "synth",
-        path_str(&mustard_obj()),
-        "--out",
-        path_str(&out),
-        "--frames",
-        "2",
-        "--width",
-        "64",
-        "--height",
-        "48",
-        "--focal",
-        "61",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    synth_mustard(&out, &["--frames", "2", "--width", "64", "--height", "48", "--focal", "61"]);
     let err =
         assert_clean_failure(&fmov(&["synth", path_str(&mustard_obj()), "--out", path_str(&out), "--frames", "2"]));
     assert!(err.contains("already holds a scan"), "{err}");
@@ -177,21 +140,7 @@ fn check_rejects_bad_scans_cleanly() {
     let err = assert_clean_failure(&fmov(&["check", path_str(dir.path())]));
     assert!(err.contains("camera.json"), "{err}");
     let out = dir.path().join("s");
-    let o = fmov(&[
-        "synth",
-        path_str(&mustard_obj()),
-        "--out",
-        path_str(&out),
-        "--frames",
-        "3",
-        "--width",
-        "64",
-        "--height",
-        "48",
-        "--focal",
-        "61",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    synth_mustard(&out, &["--frames", "3", "--width", "64", "--height", "48", "--focal", "61"]);
     std::fs::write(out.join("frames/000001.png"), b"garbage").expect("write");
     let err = assert_clean_failure(&fmov(&["check", path_str(&out)]));
     assert!(err.contains("000001.png"), "{err}");

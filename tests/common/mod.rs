@@ -38,3 +38,18 @@ pub fn assert_clean_failure(o: &Output) -> String {
 pub fn path_str(p: &Path) -> &str {
     p.to_str().expect("utf-8 temp path")
 }
+
+/// `fmov synth <bundled mustard> --out OUT args...`, which must succeed.
+pub fn synth_mustard(out: &Path, args: &[&str]) {
+    let mesh = mustard_obj();
+    let mut all = vec!["synth", path_str(&mesh), "--out", path_str(out)];
+    all.extend_from_slice(args);
+    let o = fmov(&all);
+    assert!(o.status.success(), "fmov synth failed: {}", stderr(&o));
+}
+
+/// Reads a JSON file the commands wrote.
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
