@@ -3,5 +3,6 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod data;
+pub mod pose;
 mod ray;
 pub mod trainer;

@@ -231,12 +231,12 @@ pub(super) fn bce(opacity: f32, target: f32) -> f32 {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::field::fields::FieldConfig;
     use rand::SeedableRng;
 
-    fn setup() -> (Fields, Worker, RayJob) {
+    pub(in crate::train) fn setup() -> (Fields, Worker, RayJob) {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let config = FieldConfig { sdf_res: 24, colour_res: 12, ..FieldConfig::default() };
         let mut fields = Fields::new(&config, &mut rng);
@@ -261,7 +261,13 @@ mod tests {
         (fields, w, job)
     }
 
-    fn loss(fields: &Fields, w: &mut Worker, job: &RayJob, t: &[f32], grad: Option<&mut RayGrad>) -> f64 {
+    pub(in crate::train) fn loss(
+        fields: &Fields,
+        w: &mut Worker,
+        job: &RayJob,
+        t: &[f32],
+        grad: Option<&mut RayGrad>,
+    ) -> f64 {
         let scales = Scales { mask_clamp: 1e-4, mask_negative: 1.0, colour: 1.0, mask: 1.0, eikonal: 1.0 };
         w.reset();
         w.t.clear();
