@@ -22,6 +22,9 @@ pub(super) struct RayJob {
     /// No mask loss on this ray (it falls where an occluder may hide the object).
     pub(super) mask_unknown: bool,
     pub(super) seed: u64,
+    /// Frame the ray belongs to and its camera-frame direction (for pose gradients).
+    pub(super) frame: u32,
+    pub(super) d_cam: Vector3<f32>,
 }
 
 /// Per-thread state: gradient accumulators and scratch buffers.
@@ -45,6 +48,8 @@ pub(super) struct Worker {
     pub(super) states: Vec<SampleState>,
     pub(super) grads: Vec<SampleGrad>,
     pub(super) d_input: Vec<f32>,
+    /// d loss / d pose correction per frame (omega, v / scale), when poses are optimised.
+    pub(super) pose_grad: Vec<[f64; 6]>,
 }
 
 impl Worker {
@@ -68,6 +73,7 @@ impl Worker {
             states: Vec::with_capacity(samples),
             grads: Vec::with_capacity(samples),
             d_input: vec![0.0; fields.mlp.input_size()],
+            pose_grad: Vec::new(),
         }
     }
 
@@ -80,6 +86,7 @@ impl Worker {
         self.mask_bce = 0.0;
         self.eikonal = 0.0;
         self.samples = 0;
+        self.pose_grad.iter_mut().for_each(|g| *g = [0.0; 6]);
     }
 }
 
@@ -93,16 +100,20 @@ pub(super) struct Scales {
     pub(super) eikonal: f32,
 }
 
+/// What every ray of a step shares.
+#[derive(Debug)]
+pub(super) struct StepContext<'a> {
+    pub(super) fields: &'a Fields,
+    pub(super) occupancy: &'a Occupancy,
+    pub(super) sampler: &'a SamplerConfig,
+    pub(super) anneal: f32,
+    pub(super) scales: &'a Scales,
+    pub(super) poses: Option<&'a PoseContext>,
+}
+
 /// Renders one ray, adds its losses and back-propagates them into the worker's accumulators.
-pub(super) fn render_and_backprop(
-    fields: &Fields,
-    occupancy: &Occupancy,
-    sampler: &SamplerConfig,
-    anneal: f32,
-    job: &RayJob,
-    scales: &Scales,
-    w: &mut Worker,
-) {
+pub(super) fn render_and_backprop(ctx: &StepContext, job: &RayJob, w: &mut Worker) {
+    let StepContext { fields, occupancy, sampler, anneal, scales, poses } = *ctx;
     let target_opacity = if job.inside_mask { 1.0 } else { 0.0 };
     let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
     let hit = sphere_bounds(&job.origin, &job.dir, 1.0).is_some_and(|bounds| {
@@ -126,7 +137,27 @@ pub(super) fn render_and_backprop(
         }
         return;
     }
-    render_samples(fields, anneal, job, scales, w, None);
+    match poses {
+        None => render_samples(fields, anneal, job, scales, w, None),
+        Some(ctx) => {
+            let mut g = RayGrad::default();
+            render_samples(fields, anneal, job, scales, w, Some(&mut g));
+            let f = job.frame as usize;
+            let d = super::pose::pose_gradient(&ctx.poses[f], &ctx.norm, &job.d_cam.cast::<f64>(), &g);
+            let acc = &mut w.pose_grad[f];
+            for k in 0..3 {
+                acc[k] += d.omega[k];
+                acc[k + 3] += d.v[k] * ctx.norm.scale; // per unit of normalised translation
+            }
+        }
+    }
+}
+
+/// The current poses, when rays must also back-propagate into them.
+#[derive(Debug)]
+pub(super) struct PoseContext {
+    pub(super) poses: Vec<nalgebra::Isometry3<f64>>,
+    pub(super) norm: super::data::Normalisation,
 }
 
 /// Gradient of a ray's losses with respect to its origin and direction (normalised object frame).
@@ -257,6 +288,8 @@ pub(super) mod tests {
             inside_mask: true,
             mask_unknown: false,
             seed: 1,
+            frame: 0,
+            d_cam: Vector3::z(),
         };
         (fields, w, job)
     }

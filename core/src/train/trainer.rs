@@ -3,12 +3,15 @@
 //! reconstruction); the ray frames are the only place they enter.
 
 use super::adam::{Adam, Schedule};
+use super::data::Normalisation;
 use super::data::{RayFrame, TrainData};
-use super::ray::{RayJob, Scales, Worker, render_and_backprop};
+use super::pose::PoseDelta;
+use super::ray::{PoseContext, RayJob, Scales, StepContext, Worker, render_and_backprop};
 use crate::field::fields::{FieldConfig, Fields};
 use crate::field::grid::GridGrad;
 use crate::render::occupancy::Occupancy;
 use crate::render::sampler::SamplerConfig;
+use nalgebra::Isometry3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -112,6 +115,36 @@ pub struct Trainer {
     pub step: usize,
     /// Multiplies every learning rate; lowered after a divergence.
     pub lr_scale: f32,
+    /// Per-frame pose corrections, when poses are optimised with the fields.
+    poses: Option<PoseRefinement>,
+}
+
+/// Poses as parameters: corrections exp(xi) T0 of initial poses; frame 0 is held fixed (it sets the
+/// frame of the reconstruction, which is otherwise free).
+#[derive(Debug, Clone)]
+struct PoseRefinement {
+    initial: Vec<Isometry3<f64>>,
+    norm: Normalisation,
+    /// (omega, v / scale) per frame, flattened.
+    params: Vec<f32>,
+    adam: Adam,
+    lr: f32,
+    /// Poses stay put until the fields have taken shape (their early gradients are noise).
+    start_step: usize,
+}
+
+impl PoseRefinement {
+    fn delta(&self, f: usize) -> PoseDelta {
+        let p = &self.params[6 * f..6 * f + 6];
+        PoseDelta {
+            omega: nalgebra::Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])),
+            v: nalgebra::Vector3::new(f64::from(p[3]), f64::from(p[4]), f64::from(p[5])) * self.norm.scale,
+        }
+    }
+
+    fn current(&self) -> Vec<Isometry3<f64>> {
+        (0..self.initial.len()).map(|f| self.delta(f).apply(&self.initial[f])).collect()
+    }
 }
 
 impl std::fmt::Debug for Trainer {
@@ -137,6 +170,7 @@ impl Trainer {
             frames,
             step: 0,
             lr_scale: 1.0,
+            poses: None,
             config,
         };
         t.rebuild_workers();
@@ -145,7 +179,14 @@ impl Trainer {
 
     fn rebuild_workers(&mut self) {
         let n = rayon::current_num_threads().max(1);
-        self.workers = (0..n).map(|_| Worker::new(&self.fields, self.config.samples_per_ray)).collect();
+        let frames = self.poses.as_ref().map_or(0, |p| p.initial.len());
+        self.workers = (0..n)
+            .map(|_| {
+                let mut w = Worker::new(&self.fields, self.config.samples_per_ray);
+                w.pose_grad = vec![[0.0; 6]; frames];
+                w
+            })
+            .collect();
     }
 
     pub fn schedule(&self) -> Schedule {
@@ -170,6 +211,11 @@ impl Trainer {
         if self.step.is_multiple_of(self.config.occupancy_every.max(1)) {
             self.occupancy = Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band());
         }
+        // Poses being optimised: rays come from the current corrected poses.
+        let pose_ctx = self.poses.as_ref().map(|p| PoseContext { poses: p.current(), norm: p.norm });
+        if let Some(ctx) = &pose_ctx {
+            self.frames = ctx.poses.iter().map(|p| RayFrame::new(p, &ctx.norm)).collect();
+        }
         let jobs = self.draw_rays();
         let inside = jobs.iter().filter(|j| j.inside_mask).count().max(1);
         let n = jobs.len().max(1);
@@ -188,10 +234,12 @@ impl Trainer {
         let anneal = (self.step as f32 / (self.config.anneal_fraction * self.config.steps as f32).max(1.0)).min(1.0);
         let chunk = jobs.len().div_ceil(self.workers.len());
         let (fields, occupancy) = (&self.fields, &self.occupancy);
+        let ctx =
+            StepContext { fields, occupancy, sampler: &sampler, anneal, scales: &scales, poses: pose_ctx.as_ref() };
         self.workers.par_iter_mut().zip(jobs.par_chunks(chunk.max(1))).for_each(|(w, jobs)| {
             w.reset();
             for job in jobs {
-                render_and_backprop(fields, occupancy, &sampler, anneal, job, &scales, w);
+                render_and_backprop(&ctx, job, w);
             }
         });
         // Workers beyond the number of chunks did not run: clear them too.
@@ -213,6 +261,22 @@ impl Trainer {
         self.adam_variance = Adam::new(1);
         self.rebuild_workers();
         self.occupancy = Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band());
+    }
+
+    /// Optimises the poses too, starting from `initial` (object-to-camera, scan units) with learning
+    /// rate `lr` (radians and normalised units per step).
+    pub fn optimise_poses(&mut self, initial: Vec<Isometry3<f64>>, norm: Normalisation, lr: f32, start_step: usize) {
+        let n = initial.len();
+        self.poses =
+            Some(PoseRefinement { initial, norm, params: vec![0.0; 6 * n], adam: Adam::new(6 * n), lr, start_step });
+        for w in &mut self.workers {
+            w.pose_grad = vec![[0.0; 6]; n];
+        }
+    }
+
+    /// The current object-to-camera poses, when they are optimised.
+    pub fn current_poses(&self) -> Option<Vec<Isometry3<f64>>> {
+        self.poses.as_ref().map(PoseRefinement::current)
     }
 
     /// The optimiser's whole state, for a checkpoint.
@@ -270,6 +334,8 @@ impl Trainer {
                     inside_mask: frame.mask[pixel],
                     mask_unknown: frame.uncertain[pixel],
                     seed: rng.random(),
+                    frame: f as u32,
+                    d_cam: data.directions[pixel],
                 }
             })
             .collect()
@@ -291,6 +357,11 @@ impl Trainer {
             master.mask_bce += w.mask_bce;
             master.eikonal += w.eikonal;
             master.samples += w.samples;
+            for (a, b) in master.pose_grad.iter_mut().zip(&w.pose_grad) {
+                for k in 0..6 {
+                    a[k] += b[k];
+                }
+            }
         }
         if smooth > 0.0 {
             add_laplacian_grad(&self.fields.sdf, &mut master.sdf_grad, smooth);
@@ -319,6 +390,11 @@ impl Trainer {
         let mut variance = [self.fields.variance];
         self.adam_variance.update(&mut variance, &[master.d_variance], c.lr_variance * f);
         self.fields.variance = variance[0];
+        if let Some(p) = self.poses.as_mut().filter(|p| self.step >= p.start_step) {
+            let mut grad: Vec<f32> = master.pose_grad.iter().flat_map(|g| g.map(|v| v as f32)).collect();
+            grad[..6].iter_mut().for_each(|g| *g = 0.0); // frame 0 is held fixed
+            p.adam.update(&mut p.params, &grad, p.lr * f);
+        }
         let colour_l1 = (master.colour_l1 / inside as f64) as f32;
         let mask_bce = (master.mask_bce / rays as f64) as f32;
         let eikonal = (master.eikonal / master.samples.max(1) as f64) as f32;
