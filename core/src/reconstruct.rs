@@ -20,7 +20,9 @@ use thiserror::Error;
 pub enum ReconstructError {
     #[error("{}: no ground-truth poses (gt/poses.json), but --poses gt asks for them", path.display())]
     NoGroundTruthPoses { path: std::path::PathBuf },
-    #[error("training diverged at step {step} (non-finite values) and did not recover after rolling back three times; lower the learning rates with --config (e.g. {{\"lr_sdf\": 1e-3}})")]
+    #[error(
+        "training diverged at step {step} (non-finite values) and did not recover after rolling back three times; lower the learning rates with --config (e.g. {{\"lr_sdf\": 1e-3}})"
+    )]
     Diverged { step: usize },
     #[error("cancelled at step {step}; the state is checkpointed: run the same command again to resume")]
     Cancelled { step: usize },
