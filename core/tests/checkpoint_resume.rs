@@ -1,23 +1,20 @@
 //! A run stopped, checkpointed and resumed ends exactly where the uninterrupted run ends.
 
-use fmov_core::mesh::TriMesh;
-use fmov_core::scan::Scan;
-use fmov_core::synth::{SynthOptions, synthesize};
+mod common;
+use common::synthetic_scan;
+
+use fmov_core::synth::SynthOptions;
 use fmov_core::train::checkpoint;
 use fmov_core::train::data::{RayFrame, TrainData};
 use fmov_core::train::trainer::{TrainConfig, Trainer};
-use std::path::PathBuf;
 use std::sync::Arc;
 
 #[test]
 fn resumed_training_matches_uninterrupted_training() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let mesh =
-        TriMesh::load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/ycb/005_tomato_soup_can/mesh.obj"))
-            .expect("mesh");
-    let options = SynthOptions { frames: 12, seed: 2, width: 160, height: 120, focal: 154.0, ..Default::default() };
-    synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
-    let scan = Scan::open(dir.path()).expect("open");
+    let (dir, scan) = synthetic_scan(
+        "005_tomato_soup_can",
+        &SynthOptions { frames: 12, seed: 2, width: 160, height: 120, focal: 154.0, ..Default::default() },
+    );
     let poses = scan.gt_poses().expect("poses").expect("present");
     let data = Arc::new(TrainData::load(&scan).expect("data"));
     let norm = data.normalisation(&poses).expect("normalisation");

@@ -1,23 +1,20 @@
 //! A diverging optimisation rolls back with warnings and, if it keeps diverging, ends with a clear
 //! error instead of a garbage mesh.
 
-use fmov_core::mesh::TriMesh;
+mod common;
+use common::synthetic_scan;
+
 use fmov_core::reconstruct::{Progress, ReconstructError, reconstruct_known_poses};
-use fmov_core::scan::Scan;
-use fmov_core::synth::{SynthOptions, synthesize};
+use fmov_core::synth::SynthOptions;
 use fmov_core::train::trainer::TrainConfig;
-use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 #[test]
 fn non_finite_training_rolls_back_then_fails_cleanly() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let mesh =
-        TriMesh::load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/ycb/005_tomato_soup_can/mesh.obj"))
-            .expect("mesh");
-    let options = SynthOptions { frames: 8, seed: 4, width: 160, height: 120, focal: 154.0, ..Default::default() };
-    synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
-    let scan = Scan::open(dir.path()).expect("open");
+    let (_dir, scan) = synthetic_scan(
+        "005_tomato_soup_can",
+        &SynthOptions { frames: 8, seed: 4, width: 160, height: 120, focal: 154.0, ..Default::default() },
+    );
     // A learning rate that turns the colour MLP into NaN at the first update, every time.
     let config = TrainConfig { steps: 50, rays_per_step: 128, lr_mlp: f32::NAN, ..TrainConfig::default() };
     let mut warnings = Vec::new();

@@ -1,6 +1,8 @@
 //! `fmov eval`'s metrics against an independent reference (numpy + Open3D, made by
 //! `assets/fixtures/eval/make_reference.py`), and their invariance to the frame and scale of a result.
 
+mod common;
+
 use fmov_core::eval::{EvalOptions, evaluate};
 use fmov_core::mesh::TriMesh;
 use fmov_core::scan::{read_complete_poses, read_poses};
@@ -12,7 +14,7 @@ fn assets() -> PathBuf {
 }
 
 fn mustard() -> TriMesh {
-    TriMesh::load(&assets().join("ycb/006_mustard_bottle/mesh.obj")).expect("bundled mesh")
+    common::bundled_mesh("006_mustard_bottle")
 }
 
 #[test]

@@ -1,14 +1,14 @@
 //! Poses optimised with the fields (`Trainer::optimise_poses`): started from noisy poses, they move
 //! back towards the truth.
 
-use fmov_core::mesh::TriMesh;
-use fmov_core::scan::Scan;
-use fmov_core::synth::{SynthOptions, synthesize};
+mod common;
+use common::synthetic_scan;
+
+use fmov_core::synth::SynthOptions;
 use fmov_core::train::data::{RayFrame, TrainData};
 use fmov_core::train::trainer::{TrainConfig, Trainer};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
-use std::path::PathBuf;
 use std::sync::Arc;
 
 fn errors(a: &[Isometry3<f64>], b: &[Isometry3<f64>]) -> (f64, f64) {
@@ -21,13 +21,10 @@ fn errors(a: &[Isometry3<f64>], b: &[Isometry3<f64>]) -> (f64, f64) {
 
 #[test]
 fn noisy_poses_are_refined_towards_the_truth() {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let mesh =
-        TriMesh::load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/ycb/006_mustard_bottle/mesh.obj"))
-            .expect("mesh");
-    let options = SynthOptions { frames: 40, seed: 3, width: 320, height: 240, focal: 307.0, ..Default::default() };
-    synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
-    let scan = Scan::open(dir.path()).expect("open");
+    let (_dir, scan) = synthetic_scan(
+        "006_mustard_bottle",
+        &SynthOptions { frames: 40, seed: 3, width: 320, height: 240, focal: 307.0, ..Default::default() },
+    );
     let truth = scan.gt_poses().expect("poses").expect("present");
     // 2 degrees and 6 mm of noise on every frame but the first (which fixes the reconstruction's frame).
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);

@@ -1,13 +1,13 @@
 //! Synthetic scans: deterministic per seed, valid, and moving as a person scanning moves the object.
 
+mod common;
+
 use fmov_core::mesh::TriMesh;
 use fmov_core::scan::Scan;
 use fmov_core::synth::{SynthError, SynthOptions, synthesize};
-use std::path::PathBuf;
 
 fn soup_can() -> TriMesh {
-    TriMesh::load(&PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/ycb/005_tomato_soup_can/mesh.obj"))
-        .expect("bundled mesh")
+    common::bundled_mesh("005_tomato_soup_can")
 }
 
 fn small(seed: u64) -> SynthOptions {

@@ -1,0 +1,21 @@
+//! Helpers shared by the core's integration tests: bundled meshes and small synthetic scans.
+#![allow(dead_code)]
+
+use fmov_core::mesh::TriMesh;
+use fmov_core::scan::Scan;
+use fmov_core::synth::{SynthOptions, synthesize};
+use std::path::PathBuf;
+
+/// A mesh of `assets/ycb/<name>/mesh.obj`, e.g. `006_mustard_bottle`.
+pub fn bundled_mesh(name: &str) -> TriMesh {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../assets/ycb").join(name).join("mesh.obj");
+    TriMesh::load(&path).expect("bundled mesh")
+}
+
+/// A synthetic scan of a bundled mesh in a temporary folder (kept alive by the returned guard).
+pub fn synthetic_scan(mesh: &str, options: &SynthOptions) -> (tempfile::TempDir, Scan) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    synthesize(&bundled_mesh(mesh), options, dir.path(), false, &|_| {}).expect("synth");
+    let scan = Scan::open(dir.path()).expect("open");
+    (dir, scan)
+}
