@@ -3,6 +3,7 @@
 mod check;
 mod demo;
 mod eval;
+mod matches;
 mod reconstruct;
 mod synth;
 
@@ -30,6 +31,8 @@ enum Command {
     Synth(synth::Args),
     /// Reconstruct the object (mesh + poses) of a scan.
     Reconstruct(reconstruct::Args),
+    /// 2D matches between frames up to --interval apart, inside the masks; writes SCAN/matches.json.
+    Matches(matches::Args),
     /// Score a result folder (poses.json + mesh) against a scan's ground truth; writes metrics.json.
     Eval(eval::Args),
 }
@@ -41,6 +44,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => demo::run(&args),
         Command::Synth(args) => synth::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Matches(args) => matches::run(&args),
         Command::Reconstruct(args) => reconstruct::run(&args),
     };
     match result {

@@ -1,0 +1,63 @@
+//! `fmov matches SCAN [--interval N]`: 2D matches between frames, written to SCAN/matches.json.
+
+use anyhow::{Context, Result};
+use fmov_core::matching::builtin::BuiltinMatcher;
+use fmov_core::matching::{MATCHES_FILE, MatchConfig, match_scan};
+use fmov_core::scan::Scan;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scan folder with masks (see `fmov masks`).
+    scan: PathBuf,
+    /// Match each frame with the next N frames.
+    #[arg(long, default_value_t = 10)]
+    interval: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global().context("setting --threads")?;
+    }
+    if args.interval == 0 {
+        anyhow::bail!("--interval must be at least 1");
+    }
+    let scan = Scan::open(&args.scan)?;
+    let bar = ProgressBar::new(scan.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("matching {bar:30} frame {pos}/{len} [{elapsed} < {eta}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let cancel = Arc::new(AtomicBool::new(false));
+    let flag = cancel.clone();
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
+    let t0 = Instant::now();
+    let mut matcher = BuiltinMatcher::new(args.interval);
+    let config = MatchConfig { interval: args.interval, ..MatchConfig::default() };
+    let set = match_scan(&scan, &mut matcher, &config, &mut |done, _| bar.set_position(done as u64), &cancel)?;
+    bar.finish_and_clear();
+    let path = scan.root.join(MATCHES_FILE);
+    set.write(&path)?;
+    let total: usize = set.pairs.iter().map(|p| p.matches.len()).sum();
+    let adjacent: Vec<usize> = set.pairs.iter().filter(|p| p.b == p.a + 1).map(|p| p.matches.len()).collect();
+    let median = |mut v: Vec<usize>| {
+        v.sort_unstable();
+        v.get(v.len() / 2).copied().unwrap_or(0)
+    };
+    println!(
+        "{} pairs, {total} matches ({} per adjacent pair, median) in {:.1} s -> {}",
+        set.pairs.len(),
+        median(adjacent),
+        t0.elapsed().as_secs_f64(),
+        path.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

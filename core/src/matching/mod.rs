@@ -1,0 +1,257 @@
+//! 2D matches between frames up to `interval` apart, inside the object's masks (METHOD.md, step 2).
+//!
+//! A [`Matcher`] proposes matches for a frame pair (the built-in [`sift::SiftMatcher`], or an ONNX
+//! plugin); [`match_scan`] runs it over every pair, keeps the matches inside both masks and rejects
+//! outliers on the pair's epipolar geometry. The result is stored as `matches.json` in the scan folder
+//! (format in the README), where training reads it.
+
+pub mod builtin;
+pub mod epipolar;
+pub mod sift;
+pub mod tracks;
+
+use crate::scan::{Scan, ScanError};
+use epipolar::{RansacConfig, ransac_fundamental};
+use nalgebra::Point2;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use thiserror::Error;
+
+/// File name of the matches inside a scan folder.
+pub const MATCHES_FILE: &str = "matches.json";
+
+#[derive(Debug, Error)]
+pub enum MatchError {
+    #[error("{}: the scan has no masks; make them with `fmov masks` first (matches are kept inside the masks)", path.display())]
+    NoMasks { path: PathBuf },
+    #[error("frame {frame}: the matcher failed: {reason}")]
+    Matcher { frame: usize, reason: String },
+    #[error("cancelled; nothing was written")]
+    Cancelled,
+    #[error("{}: {reason}", path.display())]
+    Invalid { path: PathBuf, reason: String },
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error(transparent)]
+    Scan(#[from] ScanError),
+}
+
+/// One frame as a matcher sees it: grey levels in 0..255 (row-major) and the object mask.
+#[derive(Debug, Clone)]
+pub struct MatchFrame {
+    pub index: usize,
+    pub width: usize,
+    pub height: usize,
+    pub grey: Vec<f32>,
+    pub mask: Vec<bool>,
+}
+
+impl MatchFrame {
+    pub fn from_rgb(index: usize, rgb: &image::RgbImage, mask: &image::GrayImage) -> Self {
+        let grey = rgb
+            .pixels()
+            .map(|p| 0.299 * f32::from(p.0[0]) + 0.587 * f32::from(p.0[1]) + 0.114 * f32::from(p.0[2]))
+            .collect();
+        let mask = mask.pixels().map(|p| p.0[0] > 127).collect();
+        Self { index, width: rgb.width() as usize, height: rgb.height() as usize, grey, mask }
+    }
+
+    /// Whether the pixel nearest to (x, y) is in the mask.
+    pub fn in_mask(&self, x: f32, y: f32) -> bool {
+        let (xi, yi) = (x.round(), y.round());
+        xi >= 0.0
+            && yi >= 0.0
+            && (xi as usize) < self.width
+            && (yi as usize) < self.height
+            && self.mask[yi as usize * self.width + xi as usize]
+    }
+
+    /// The mask's bounding box (x0, y0, x1, y1), inclusive; None for an empty mask.
+    pub fn mask_box(&self) -> Option<(usize, usize, usize, usize)> {
+        let mut b: Option<(usize, usize, usize, usize)> = None;
+        for (i, _) in self.mask.iter().enumerate().filter(|(_, m)| **m) {
+            let (x, y) = (i % self.width, i / self.width);
+            b = Some(b.map_or((x, y, x, y), |(x0, y0, x1, y1)| (x0.min(x), y0.min(y), x1.max(x), y1.max(y))));
+        }
+        b
+    }
+}
+
+/// A correspondence: pixel `a` in the first frame of the pair, `b` in the second (pixel centres at
+/// integer coordinates, as in camera.json), with the matcher's confidence in 0..1.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(from = "[f32; 5]", into = "[f32; 5]")]
+pub struct Match {
+    pub a: [f32; 2],
+    pub b: [f32; 2],
+    pub confidence: f32,
+}
+
+impl From<[f32; 5]> for Match {
+    fn from(v: [f32; 5]) -> Self {
+        Self { a: [v[0], v[1]], b: [v[2], v[3]], confidence: v[4] }
+    }
+}
+
+impl From<Match> for [f32; 5] {
+    fn from(m: Match) -> Self {
+        [m.a[0], m.a[1], m.b[0], m.b[1], m.confidence]
+    }
+}
+
+/// Proposes matches for frame pairs. Implementations need not respect the masks or reject outliers:
+/// [`match_scan`] does both for every matcher.
+pub trait Matcher: Send + Sync {
+    /// Recorded in matches.json.
+    fn name(&self) -> String;
+    /// Called once with every frame before any pair is matched (a detector computes features here).
+    fn prepare(&mut self, _frames: &[MatchFrame]) -> Result<(), MatchError> {
+        Ok(())
+    }
+    fn match_pair(&self, a: &MatchFrame, b: &MatchFrame) -> Result<Vec<Match>, MatchError>;
+}
+
+/// The matches of one frame pair (a < b, frame indices in the scan's frame order).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairMatches {
+    pub a: usize,
+    pub b: usize,
+    pub matches: Vec<Match>,
+}
+
+/// Everything `matches.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MatchSet {
+    pub format: String,
+    pub version: u32,
+    pub matcher: String,
+    /// Pairs up to this many frames apart were matched.
+    pub interval: usize,
+    /// Frame stems in order, so that a file made for another frame list is detected.
+    pub frames: Vec<String>,
+    pub pairs: Vec<PairMatches>,
+}
+
+impl MatchSet {
+    pub fn pair(&self, a: usize, b: usize) -> Option<&PairMatches> {
+        self.pairs.iter().find(|p| p.a == a && p.b == b)
+    }
+
+    pub fn write(&self, path: &Path) -> Result<(), MatchError> {
+        let text = serde_json::to_string(self)
+            .map_err(|e| MatchError::Invalid { path: path.to_path_buf(), reason: e.to_string() })?;
+        // Written beside and renamed, so that an interrupted write never leaves half a file.
+        let tmp = path.with_extension("json.partial");
+        std::fs::write(&tmp, text).map_err(|source| MatchError::Io { path: tmp.clone(), source })?;
+        std::fs::rename(&tmp, path).map_err(|source| MatchError::Io { path: path.to_path_buf(), source })
+    }
+
+    /// Reads `matches.json` of `scan`; None when there is none. A file made for other frames is an error.
+    pub fn read(scan: &Scan) -> Result<Option<Self>, MatchError> {
+        let path = scan.root.join(MATCHES_FILE);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let invalid = |reason: String| MatchError::Invalid { path: path.clone(), reason };
+        let text = std::fs::read_to_string(&path).map_err(|source| MatchError::Io { path: path.clone(), source })?;
+        let set: MatchSet = serde_json::from_str(&text)
+            .map_err(|e| invalid(format!("not a matches file ({e}); run `fmov matches` again")))?;
+        let stems: Vec<String> = scan.frames.iter().map(|f| f.stem.clone()).collect();
+        if set.frames != stems {
+            return Err(invalid(format!(
+                "made for {} other frames than the scan's {}; run `fmov matches` again",
+                set.frames.len(),
+                stems.len()
+            )));
+        }
+        if let Some(p) = set.pairs.iter().find(|p| p.a >= p.b || p.b >= stems.len()) {
+            return Err(invalid(format!("pair ({}, {}) is not two frames of the scan in order", p.a, p.b)));
+        }
+        Ok(Some(set))
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct MatchConfig {
+    /// Match each frame with the next `interval` frames.
+    pub interval: usize,
+    pub ransac: RansacConfig,
+    /// A pair with fewer epipolar inliers is dropped: eight points always fit some fundamental
+    /// matrix, so a handful of "inliers" proves nothing.
+    pub min_inliers: usize,
+}
+
+impl Default for MatchConfig {
+    fn default() -> Self {
+        Self { interval: 10, ransac: RansacConfig::default(), min_inliers: 20 }
+    }
+}
+
+/// Loads the scan's frames and masks as matchers see them.
+pub fn load_match_frames(scan: &Scan) -> Result<Vec<MatchFrame>, MatchError> {
+    if scan.mask_count() == 0 {
+        return Err(MatchError::NoMasks { path: scan.root.join("masks") });
+    }
+    (0..scan.len())
+        .into_par_iter()
+        .map(|i| {
+            let rgb = scan.load_frame(i)?;
+            let mask = scan.load_mask(i)?.unwrap_or_else(|| image::GrayImage::new(rgb.width(), rgb.height()));
+            Ok(MatchFrame::from_rgb(i, &rgb, &mask))
+        })
+        .collect()
+}
+
+/// Matches every pair of frames up to `config.interval` apart. `progress(done, total)` is called after
+/// each first frame's pairs; `cancel` is checked between them.
+pub fn match_scan(
+    scan: &Scan,
+    matcher: &mut dyn Matcher,
+    config: &MatchConfig,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<MatchSet, MatchError> {
+    let frames = load_match_frames(scan)?;
+    matcher.prepare(&frames)?;
+    let matcher: &dyn Matcher = matcher;
+    let n = frames.len();
+    let mut pairs = Vec::new();
+    for a in 0..n {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(MatchError::Cancelled);
+        }
+        let found: Result<Vec<PairMatches>, MatchError> = (a + 1..(a + 1 + config.interval).min(n))
+            .into_par_iter()
+            .map(|b| {
+                let raw = matcher.match_pair(&frames[a], &frames[b])?;
+                let mut matches = verify(&frames[a], &frames[b], raw, &config.ransac);
+                if matches.len() < config.min_inliers {
+                    matches.clear();
+                }
+                Ok(PairMatches { a, b, matches })
+            })
+            .collect();
+        pairs.extend(found?.into_iter().filter(|p| !p.matches.is_empty()));
+        progress(a + 1, n);
+    }
+    Ok(MatchSet {
+        format: "fmov-matches".into(),
+        version: 1,
+        matcher: matcher.name(),
+        interval: config.interval,
+        frames: scan.frames.iter().map(|f| f.stem.clone()).collect(),
+        pairs,
+    })
+}
+
+/// Keeps the matches inside both masks that agree with the pair's epipolar geometry.
+fn verify(a: &MatchFrame, b: &MatchFrame, raw: Vec<Match>, ransac: &RansacConfig) -> Vec<Match> {
+    let inside: Vec<Match> =
+        raw.into_iter().filter(|m| a.in_mask(m.a[0], m.a[1]) && b.in_mask(m.b[0], m.b[1])).collect();
+    let pa: Vec<Point2<f64>> = inside.iter().map(|m| Point2::new(f64::from(m.a[0]), f64::from(m.a[1]))).collect();
+    let pb: Vec<Point2<f64>> = inside.iter().map(|m| Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).collect();
+    let seed = ransac.seed ^ ((a.index as u64) << 32 | b.index as u64);
+    ransac_fundamental(&pa, &pb, &RansacConfig { seed, ..*ransac }).into_iter().map(|i| inside[i]).collect()
+}
