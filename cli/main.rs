@@ -3,6 +3,7 @@
 mod check;
 mod demo;
 mod eval;
+mod masks;
 mod matches;
 mod reconstruct;
 mod synth;
@@ -31,6 +32,8 @@ enum Command {
     Synth(synth::Args),
     /// Reconstruct the object (mesh + poses) of a scan.
     Reconstruct(reconstruct::Args),
+    /// Segment a frame from clicks and propagate the mask through the scan; writes SCAN/masks/.
+    Masks(masks::Args),
     /// 2D matches between frames up to --interval apart, inside the masks; writes SCAN/matches.json.
     Matches(matches::Args),
     /// Score a result folder (poses.json + mesh) against a scan's ground truth; writes metrics.json.
@@ -45,6 +48,7 @@ fn main() -> ExitCode {
         Command::Synth(args) => synth::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Matches(args) => matches::run(&args),
+        Command::Masks(args) => masks::run(&args),
         Command::Reconstruct(args) => reconstruct::run(&args),
     };
     match result {

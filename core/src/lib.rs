@@ -7,6 +7,7 @@ pub mod camera;
 pub mod eval;
 pub mod field;
 pub mod geometry;
+pub mod masks;
 pub mod matching;
 pub mod mesh;
 pub mod reconstruct;

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{bundled_mesh, synthetic_scan};
+use common::{bundled_mesh, first_frames, synthetic_scan};
 use fmov_core::matching::builtin::BuiltinMatcher;
 use fmov_core::matching::{MATCHES_FILE, MatchConfig, MatchSet, match_scan};
 use fmov_core::synth::SynthOptions;
@@ -55,19 +55,6 @@ fn true_position(
     }
     let p_cam = Point3::from(dir * nearest?);
     scan.camera.project(&(poses[fb] * poses[fa].inverse_transform_point(&p_cam)))
-}
-
-/// Keeps the first `n` frames of a scan (frames, masks and ground-truth poses).
-fn first_frames(scan: fmov_core::scan::Scan, n: usize) -> fmov_core::scan::Scan {
-    for f in &scan.frames[n..] {
-        std::fs::remove_file(&f.image).expect("remove frame");
-        if let Some(m) = &f.mask {
-            std::fs::remove_file(m).expect("remove mask");
-        }
-    }
-    let poses: Vec<_> = scan.gt_poses().expect("gt").expect("gt poses").into_iter().take(n).map(Some).collect();
-    fmov_core::scan::write_poses(&scan.root.join("gt/poses.json"), &poses).expect("poses");
-    fmov_core::scan::Scan::open(&scan.root).expect("reopen")
 }
 
 #[test]

@@ -19,3 +19,16 @@ pub fn synthetic_scan(mesh: &str, options: &SynthOptions) -> (tempfile::TempDir,
     let scan = Scan::open(dir.path()).expect("open");
     (dir, scan)
 }
+
+/// Keeps the first `n` frames of a scan (frames, masks and ground-truth poses).
+pub fn first_frames(scan: fmov_core::scan::Scan, n: usize) -> fmov_core::scan::Scan {
+    for f in &scan.frames[n..] {
+        std::fs::remove_file(&f.image).expect("remove frame");
+        if let Some(m) = &f.mask {
+            std::fs::remove_file(m).expect("remove mask");
+        }
+    }
+    let poses: Vec<_> = scan.gt_poses().expect("gt").expect("gt poses").into_iter().take(n).map(Some).collect();
+    fmov_core::scan::write_poses(&scan.root.join("gt/poses.json"), &poses).expect("poses");
+    fmov_core::scan::Scan::open(&scan.root).expect("reopen")
+}

@@ -1,0 +1,97 @@
+//! `fmov masks SCAN --frame K --click X,Y [--click X,Y,neg ...]`: segment frame K from clicks and
+//! propagate its mask through the scan (up to the neighbouring corrected keyframes).
+
+use anyhow::{Context, Result, bail};
+use fmov_core::masks::propagate::masks_from_clicks;
+use fmov_core::masks::segment::GraphCutSegmenter;
+use fmov_core::masks::track::BuiltinTracker;
+use fmov_core::masks::{Click, Mask};
+use fmov_core::scan::Scan;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Scan folder (camera.json, frames/).
+    scan: PathBuf,
+    /// The frame the clicks are on (0-based index in frame order).
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    /// A click in pixels: X,Y on the object, or X,Y,neg on something that is not the object. Repeatable.
+    #[arg(long = "click", required = true)]
+    clicks: Vec<String>,
+    /// Print each frame's IoU against the masks in this folder (e.g. ground-truth masks).
+    #[arg(long)]
+    reference: Option<PathBuf>,
+}
+
+fn parse_click(s: &str) -> Result<Click> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let bad = || format!("--click {s:?}: expected X,Y or X,Y,neg (pixels), e.g. --click 320,240");
+    if !(2..=3).contains(&parts.len()) {
+        bail!(bad());
+    }
+    let x: f32 = parts[0].parse().with_context(bad)?;
+    let y: f32 = parts[1].parse().with_context(bad)?;
+    let positive = match parts.get(2) {
+        None | Some(&"pos") => true,
+        Some(&"neg") => false,
+        Some(_) => bail!(bad()),
+    };
+    Ok(Click { x, y, positive })
+}
+
+pub fn run(args: &Args) -> Result<ExitCode> {
+    let clicks: Vec<Click> = args.clicks.iter().map(|c| parse_click(c)).collect::<Result<_>>()?;
+    let scan = Scan::open(&args.scan)?;
+    let bar = ProgressBar::new(scan.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("masks {bar:30} {pos}/{len} [{elapsed} < {eta}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let cancel = Arc::new(AtomicBool::new(false));
+    let flag = cancel.clone();
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
+    let segmenter = GraphCutSegmenter::default();
+    let tracker = BuiltinTracker::default();
+    let summary = masks_from_clicks(
+        &scan,
+        args.frame,
+        &clicks,
+        &segmenter,
+        &tracker,
+        &mut |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+        &cancel,
+    )?;
+    bar.finish_and_clear();
+    println!(
+        "{} masks written to {} ({:.0} ms per frame){}",
+        summary.written.len(),
+        scan.root.join("masks").display(),
+        1000.0 * summary.seconds_per_frame,
+        summary.backup.map(|b| format!("; earlier masks backed up in {}", b.display())).unwrap_or_default()
+    );
+    if let Some(dir) = &args.reference {
+        let scan = Scan::open(&args.scan)?;
+        let mut ious = Vec::new();
+        for (i, f) in scan.frames.iter().enumerate() {
+            let path = dir.join(format!("{}.png", f.stem));
+            let reference = image::open(&path).with_context(|| format!("{}: reference mask", path.display()))?;
+            let ours = scan.load_mask(i)?.map(|m| Mask::from_grey(&m));
+            let theirs = Mask::from_grey(&reference.to_luma8());
+            let iou = ours.map_or(0.0, |m| m.iou(&theirs));
+            println!("frame {i:4} {}  iou {iou:.3}", f.stem);
+            ious.push(iou);
+        }
+        let mean = ious.iter().sum::<f64>() / ious.len().max(1) as f64;
+        let worst = ious.iter().copied().fold(1.0, f64::min);
+        println!("mean iou {mean:.3}, worst {worst:.3}");
+    }
+    Ok(ExitCode::SUCCESS)
+}

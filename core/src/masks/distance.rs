@@ -1,0 +1,106 @@
+//! Binary-image helpers for masks: a chamfer distance transform and connected regions.
+
+/// Approximate Euclidean distance (3-4 chamfer, in pixels) from every pixel to the nearest `true`
+/// pixel of `set` (`outside = false`) or to the nearest `false` pixel (`outside = true`).
+pub fn distance_to(set: &[bool], w: usize, h: usize, outside: bool) -> Vec<f32> {
+    let far = 3 * (w + h) as u32;
+    let mut d: Vec<u32> = set.iter().map(|&v| if v != outside { 0 } else { far }).collect();
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let mut v = d[i];
+            if x > 0 {
+                v = v.min(d[i - 1] + 3);
+            }
+            if y > 0 {
+                v = v.min(d[i - w] + 3);
+                if x > 0 {
+                    v = v.min(d[i - w - 1] + 4);
+                }
+                if x + 1 < w {
+                    v = v.min(d[i - w + 1] + 4);
+                }
+            }
+            d[i] = v;
+        }
+    }
+    for y in (0..h).rev() {
+        for x in (0..w).rev() {
+            let i = y * w + x;
+            let mut v = d[i];
+            if x + 1 < w {
+                v = v.min(d[i + 1] + 3);
+            }
+            if y + 1 < h {
+                v = v.min(d[i + w] + 3);
+                if x + 1 < w {
+                    v = v.min(d[i + w + 1] + 4);
+                }
+                if x > 0 {
+                    v = v.min(d[i + w - 1] + 4);
+                }
+            }
+            d[i] = v;
+        }
+    }
+    d.into_iter().map(|v| v as f32 / 3.0).collect()
+}
+
+/// The `true` pixels of `label` 4-connected to any of `seeds` (seeds that are not `true` are ignored).
+pub fn connected_to(label: &[bool], w: usize, h: usize, seeds: &[usize]) -> Vec<bool> {
+    let mut out = vec![false; label.len()];
+    let mut stack: Vec<usize> = seeds.iter().copied().filter(|&s| s < label.len() && label[s]).collect();
+    for &s in &stack {
+        out[s] = true;
+    }
+    while let Some(i) = stack.pop() {
+        let (x, y) = (i % w, i / w);
+        let mut visit = |j: usize| {
+            if label[j] && !out[j] {
+                out[j] = true;
+                stack.push(j);
+            }
+        };
+        if x > 0 {
+            visit(i - 1);
+        }
+        if x + 1 < w {
+            visit(i + 1);
+        }
+        if y > 0 {
+            visit(i - w);
+        }
+        if y + 1 < h {
+            visit(i + w);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distance_of_a_single_point_is_close_to_euclidean() {
+        let (w, h) = (21, 21);
+        let mut set = vec![false; w * h];
+        set[10 * w + 10] = true;
+        let d = distance_to(&set, w, h, false);
+        assert_eq!(d[10 * w + 10], 0.0);
+        assert!((d[10 * w + 20] - 10.0).abs() < 1e-6);
+        let diag = d[20 * w + 20];
+        assert!((diag - 14.14).abs() < 1.0, "{diag}");
+        // Distance to the outside of a full image is "far".
+        let inside = distance_to(&vec![true; w * h], w, h, true);
+        assert!(inside[0] > 20.0);
+    }
+
+    #[test]
+    fn only_the_seeded_region_is_kept() {
+        let (w, h) = (6, 1);
+        let label = [true, true, false, true, true, true];
+        let out = connected_to(&label, w, h, &[0]);
+        assert_eq!(out, vec![true, true, false, false, false, false]);
+    }
+}

@@ -1,0 +1,186 @@
+//! Masks for a whole scan from clicks: the clicked frame becomes a keyframe (its clicks are kept in
+//! `SCAN/keyframes.json`), is segmented, and its mask is propagated forwards and backwards up to the
+//! neighbouring keyframes, whose masks (the user's corrections) are never overwritten. Earlier masks
+//! are copied to `SCAN/masks.backup-<unix time>/` first; each mask is written as soon as it is made,
+//! so a killed run keeps what it did.
+
+use super::segment::Segmenter;
+use super::track::{MaskTracker, Reference};
+use super::{Click, Mask, MaskError};
+use crate::scan::Scan;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use thiserror::Error;
+
+pub const KEYFRAMES_FILE: &str = "keyframes.json";
+
+#[derive(Debug, Error)]
+pub enum PropagateError {
+    #[error("frame {frame} does not exist: the scan has {frames} frames (0 .. {})", frames.saturating_sub(1))]
+    NoSuchFrame { frame: usize, frames: usize },
+    #[error("frame {frame} ({stem}): {source}")]
+    Mask { frame: usize, stem: String, source: MaskError },
+    #[error("{}: {reason}", path.display())]
+    Keyframes { path: PathBuf, reason: String },
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("cancelled; the masks already written are kept (earlier ones are in {})", backup.display())]
+    Cancelled { backup: PathBuf },
+    #[error(transparent)]
+    Scan(#[from] crate::scan::ScanError),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Keyframe {
+    pub frame: usize,
+    pub clicks: Vec<Click>,
+}
+
+/// The user's corrections: frames whose masks came from clicks.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Keyframes {
+    pub keyframes: Vec<Keyframe>,
+}
+
+impl Keyframes {
+    pub fn read(scan: &Scan) -> Result<Self, PropagateError> {
+        let path = scan.root.join(KEYFRAMES_FILE);
+        if !path.exists() {
+            return Ok(Self::default());
+        }
+        let text =
+            std::fs::read_to_string(&path).map_err(|source| PropagateError::Io { path: path.clone(), source })?;
+        let k: Keyframes = serde_json::from_str(&text).map_err(|e| PropagateError::Keyframes {
+            path: path.clone(),
+            reason: format!("{e}; delete it to start over"),
+        })?;
+        if let Some(bad) = k.keyframes.iter().find(|k| k.frame >= scan.len()) {
+            return Err(PropagateError::Keyframes {
+                path,
+                reason: format!(
+                    "keyframe {} is beyond the scan's {} frames; delete it to start over",
+                    bad.frame,
+                    scan.len()
+                ),
+            });
+        }
+        Ok(k)
+    }
+
+    pub fn write(&self, root: &Path) -> Result<(), PropagateError> {
+        let path = root.join(KEYFRAMES_FILE);
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| PropagateError::Keyframes { path: path.clone(), reason: e.to_string() })?;
+        std::fs::write(&path, text).map_err(|source| PropagateError::Io { path, source })
+    }
+
+    pub fn contains(&self, frame: usize) -> bool {
+        self.keyframes.iter().any(|k| k.frame == frame)
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct MasksSummary {
+    /// Frames whose masks were written, in the order they were made.
+    pub written: Vec<usize>,
+    pub backup: Option<PathBuf>,
+    pub seconds_per_frame: f64,
+}
+
+fn backup_masks(scan: &Scan) -> Result<Option<PathBuf>, PropagateError> {
+    let src = scan.root.join("masks");
+    if !src.is_dir() || scan.mask_count() == 0 {
+        return Ok(None);
+    }
+    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let mut dst = scan.root.join(format!("masks.backup-{stamp}"));
+    let mut n = 1;
+    while dst.exists() {
+        dst = scan.root.join(format!("masks.backup-{stamp}-{n}"));
+        n += 1;
+    }
+    std::fs::create_dir_all(&dst).map_err(|source| PropagateError::Io { path: dst.clone(), source })?;
+    for f in scan.frames.iter().filter_map(|f| f.mask.as_ref()) {
+        let name = f.file_name().map(PathBuf::from).unwrap_or_default();
+        std::fs::copy(f, dst.join(name)).map_err(|source| PropagateError::Io { path: f.clone(), source })?;
+    }
+    Ok(Some(dst))
+}
+
+fn write_mask(scan: &Scan, i: usize, mask: &Mask) -> Result<(), PropagateError> {
+    let dir = scan.root.join("masks");
+    std::fs::create_dir_all(&dir).map_err(|source| PropagateError::Io { path: dir.clone(), source })?;
+    let path = dir.join(format!("{}.png", scan.frames[i].stem));
+    let tmp = dir.join(format!(".{}.png.partial", scan.frames[i].stem));
+    mask.to_grey()
+        .save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| PropagateError::Io { path: tmp.clone(), source: std::io::Error::other(e) })?;
+    // A mask written as .jpg earlier would shadow the new one: remove it.
+    if let Some(old) = &scan.frames[i].mask
+        && old != &path
+    {
+        let _ = std::fs::remove_file(old);
+    }
+    std::fs::rename(&tmp, &path).map_err(|source| PropagateError::Io { path, source })
+}
+
+/// Makes `frame` a keyframe with `clicks`, segments it and propagates its mask both ways up to the
+/// neighbouring keyframes. `progress(done, total)` after each mask; `cancel` checked between frames.
+pub fn masks_from_clicks(
+    scan: &Scan,
+    frame: usize,
+    clicks: &[Click],
+    segmenter: &dyn Segmenter,
+    tracker: &dyn MaskTracker,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<MasksSummary, PropagateError> {
+    let n = scan.len();
+    if frame >= n {
+        return Err(PropagateError::NoSuchFrame { frame, frames: n });
+    }
+    let mut keyframes = Keyframes::read(scan)?;
+    let err = |i: usize| {
+        let stem = scan.frames[i].stem.clone();
+        move |source: MaskError| PropagateError::Mask { frame: i, stem, source }
+    };
+    let backup = backup_masks(scan)?;
+    let t0 = std::time::Instant::now();
+    // A correction starts from the frame's current mask; the first click from nothing.
+    let image = scan.load_frame(frame)?;
+    let previous = scan.load_mask(frame)?.map(|m| Mask::from_grey(&m)).filter(|m| m.area() > 0);
+    let mask = segmenter.segment(&image, clicks, previous.as_ref()).map_err(err(frame))?;
+    write_mask(scan, frame, &mask)?;
+    keyframes.keyframes.retain(|k| k.frame != frame);
+    keyframes.keyframes.push(Keyframe { frame, clicks: clicks.to_vec() });
+    keyframes.keyframes.sort_by_key(|k| k.frame);
+    keyframes.write(&scan.root)?;
+    let next_key = keyframes.keyframes.iter().map(|k| k.frame).find(|&k| k > frame).unwrap_or(n);
+    let prev_key = keyframes.keyframes.iter().map(|k| k.frame).filter(|&k| k < frame).max();
+    let total = 1 + (next_key - frame - 1) + prev_key.map_or(frame, |p| frame - p - 1);
+    let mut written = vec![frame];
+    progress(written.len(), total);
+    for range in
+        [(frame + 1..next_key).collect::<Vec<_>>(), (prev_key.map_or(0, |p| p + 1)..frame).rev().collect::<Vec<_>>()]
+    {
+        let (mut from_img, mut from_mask) = (image.clone(), mask.clone());
+        for i in range {
+            if cancel.load(Ordering::Relaxed) {
+                return Err(PropagateError::Cancelled {
+                    backup: backup.clone().unwrap_or_else(|| scan.root.join("masks")),
+                });
+            }
+            let to = scan.load_frame(i)?;
+            let reference = Reference { image: &image, mask: &mask };
+            let m = tracker.propagate(&from_img, &from_mask, &to, reference).map_err(err(i))?;
+            write_mask(scan, i, &m)?;
+            written.push(i);
+            progress(written.len(), total);
+            (from_img, from_mask) = (to, m);
+        }
+    }
+    let seconds_per_frame = t0.elapsed().as_secs_f64() / written.len() as f64;
+    Ok(MasksSummary { written, backup, seconds_per_frame })
+}

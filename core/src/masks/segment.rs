@@ -1,0 +1,383 @@
+//! Click segmentation: image + positive/negative clicks (+ optionally a prior mask) -> object mask.
+//!
+//! The built-in [`GraphCutSegmenter`] is GrabCut-style: colour mixtures for object and background,
+//! a contrast-sensitive Potts smoothness term, the minimum cut by [`super::maxflow`], re-estimated a
+//! few rounds. Clicks are hard constraints; the object is the part of the cut connected to the
+//! positive clicks (or to the prior).
+
+use super::gmm::Gmm;
+use super::maxflow::Graph;
+use super::{Click, Mask, MaskError};
+use image::RgbImage;
+
+/// Proposes a mask for one image.
+pub trait Segmenter: Send + Sync {
+    fn name(&self) -> String;
+    /// `prior`, when given, is where the object probably is (a tracker's prediction, or the frame's
+    /// mask before a correction); `clicks` then correct it.
+    fn segment(&self, image: &RgbImage, clicks: &[Click], prior: Option<&Mask>) -> Result<Mask, MaskError>;
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct GraphCutConfig {
+    /// Mixture components per model.
+    pub components: usize,
+    /// Rounds of model re-estimation and cut.
+    pub rounds: usize,
+    /// Weight of the smoothness term (GrabCut's gamma).
+    pub smoothness: f32,
+    /// Radius (pixels) around a click that is fixed to its label.
+    pub click_radius: f32,
+    /// Without a prior: the first object model comes from this radius around the positive clicks,
+    /// as a fraction of the image diagonal, the first background model from everything else.
+    pub seed_radius: f32,
+    /// With a prior: only this band (fraction of the prior's bounding-box diagonal, at least 6 px)
+    /// around its boundary is decided again; the rest keeps the prior's label.
+    pub prior_band: f32,
+    /// Colour tolerance (8-bit levels) of the patch a negative click fixes to the background.
+    pub negative_patch_colour: f32,
+}
+
+impl Default for GraphCutConfig {
+    fn default() -> Self {
+        Self {
+            components: 5,
+            rounds: 3,
+            smoothness: 50.0,
+            click_radius: 4.0,
+            seed_radius: 0.04,
+            prior_band: 0.12,
+            negative_patch_colour: 30.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fixed {
+    Free,
+    Object,
+    Background,
+}
+
+#[derive(Debug, Default)]
+pub struct GraphCutSegmenter {
+    pub config: GraphCutConfig,
+}
+
+impl GraphCutSegmenter {
+    pub fn new(config: GraphCutConfig) -> Self {
+        Self { config }
+    }
+
+    /// Re-decides the band around `prior`'s boundary with colour models learned elsewhere.
+    pub fn refine_with_models(&self, image: &RgbImage, prior: &Mask, models: (&Gmm, &Gmm)) -> Result<Mask, MaskError> {
+        self.segment_inner(image, &[], Some(prior), Some(models))
+    }
+}
+
+/// Chessboard-free Euclidean-ish distance: exact distance to the nearest of a few points.
+fn near_any(x: usize, y: usize, points: &[(f32, f32)], r: f32) -> bool {
+    points.iter().any(|&(px, py)| (x as f32 - px).powi(2) + (y as f32 - py).powi(2) <= r * r)
+}
+
+impl Segmenter for GraphCutSegmenter {
+    fn name(&self) -> String {
+        "builtin graph cut".into()
+    }
+
+    fn segment(&self, image: &RgbImage, clicks: &[Click], prior: Option<&Mask>) -> Result<Mask, MaskError> {
+        self.segment_inner(image, clicks, prior, None)
+    }
+}
+
+impl GraphCutSegmenter {
+    fn segment_inner(
+        &self,
+        image: &RgbImage,
+        clicks: &[Click],
+        prior: Option<&Mask>,
+        models: Option<(&Gmm, &Gmm)>,
+    ) -> Result<Mask, MaskError> {
+        let (w, h) = (image.width() as usize, image.height() as usize);
+        if let Some(p) = prior
+            && (p.width != w || p.height != h)
+        {
+            return Err(MaskError::SizeMismatch { expected: (w, h), found: (p.width, p.height) });
+        }
+        for c in clicks {
+            if !(c.x >= 0.0 && c.y >= 0.0 && (c.x as usize) < w && (c.y as usize) < h) {
+                return Err(MaskError::ClickOutside { x: c.x, y: c.y, width: w, height: h });
+            }
+        }
+        let pos: Vec<(f32, f32)> = clicks.iter().filter(|c| c.positive).map(|c| (c.x, c.y)).collect();
+        let neg: Vec<(f32, f32)> = clicks.iter().filter(|c| !c.positive).map(|c| (c.x, c.y)).collect();
+        let prior = prior.filter(|p| p.area() > 0);
+        if pos.is_empty() && prior.is_none() {
+            return Err(MaskError::NoObjectClick);
+        }
+        let rgb: Vec<[u8; 3]> = image.pixels().map(|p| p.0).collect();
+        let cfg = &self.config;
+        let diag = ((w * w + h * h) as f32).sqrt();
+
+        // What is fixed, and the first labelling.
+        let mut fixed = vec![Fixed::Free; w * h];
+        let label: Vec<bool>;
+        match prior {
+            // Tracking: the prior is right but for its boundary, which is decided again in a band.
+            Some(p) if clicks.is_empty() => {
+                let (x0, y0, x1, y1) = p.bounding_box().unwrap_or((0, 0, w - 1, h - 1));
+                let bdiag = (((x1 - x0).pow(2) + (y1 - y0).pow(2)) as f32).sqrt();
+                let band = (cfg.prior_band * bdiag).max(6.0);
+                let inside = super::distance::distance_to(&p.data, w, h, false);
+                let outside = super::distance::distance_to(&p.data, w, h, true);
+                for i in 0..w * h {
+                    if p.data[i] && outside[i] > band {
+                        fixed[i] = Fixed::Object;
+                    } else if !p.data[i] && inside[i] > band {
+                        fixed[i] = Fixed::Background;
+                    }
+                }
+                label = p.data.clone();
+                self.rounds(&rgb, w, h, fixed, label, models, true, &pos, &neg)
+            }
+            // Clicks, on a fresh frame or as a correction of its mask: the whole image is decided
+            // again, starting from the mask (if any) and disks around the positive clicks.
+            _ => {
+                let seed = cfg.seed_radius * diag;
+                // Of an old mask only the parts the positive clicks land in are trusted (a click beside
+                // the mask says the mask is somewhere else); with negative clicks only, all of it.
+                let clicked: Vec<usize> = pos.iter().map(|&(x, y)| y as usize * w + x as usize).collect();
+                let kept = prior.map(|p| {
+                    if pos.is_empty() { p.data.clone() } else { super::distance::connected_to(&p.data, w, h, &clicked) }
+                });
+                label = (0..w * h)
+                    .map(|i| near_any(i % w, i / w, &pos, seed) || kept.as_ref().is_some_and(|k| k[i]))
+                    .collect();
+                for i in 0..w * h {
+                    let (x, y) = (i % w, i / w);
+                    if x < 2 || y < 2 || x + 2 >= w || y + 2 >= h {
+                        fixed[i] = Fixed::Background;
+                    }
+                }
+                // With positive clicks the object is what connects to them (a wrong part of the old mask
+                // goes); with only negative ones, what is left of the old mask.
+                self.rounds(&rgb, w, h, fixed, label, None, pos.is_empty(), &pos, &neg)
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn rounds(
+        &self,
+        rgb: &[[u8; 3]],
+        w: usize,
+        h: usize,
+        mut fixed: Vec<Fixed>,
+        mut label: Vec<bool>,
+        models: Option<(&Gmm, &Gmm)>,
+        keep_initial: bool,
+        pos: &[(f32, f32)],
+        neg: &[(f32, f32)],
+    ) -> Result<Mask, MaskError> {
+        let cfg = &self.config;
+        for i in 0..w * h {
+            let (x, y) = (i % w, i / w);
+            if near_any(x, y, neg, cfg.click_radius) {
+                fixed[i] = Fixed::Background;
+            } else if near_any(x, y, pos, cfg.click_radius) {
+                fixed[i] = Fixed::Object;
+            }
+        }
+        // A negative click says "this thing is not the object": the whole patch of its colour around
+        // it (a fingertip, a strip of wall) is fixed to the background, not just the pixel.
+        let diag = ((w * w + h * h) as f32).sqrt();
+        for &(x, y) in neg {
+            for i in similar_patch(
+                rgb,
+                w,
+                h,
+                (x as usize, y as usize),
+                cfg.negative_patch_colour,
+                2.0 * cfg.seed_radius * diag,
+            ) {
+                if fixed[i] != Fixed::Object {
+                    fixed[i] = Fixed::Background;
+                }
+            }
+        }
+        // The graph covers the free pixels' bounding box plus one pixel (fixed neighbours as terminals).
+        let free: Vec<usize> = (0..w * h).filter(|&i| fixed[i] == Fixed::Free).collect();
+        let Some(roi) = bounds(&free, w, h) else {
+            return Ok(Mask { width: w, height: h, data: fixed.iter().map(|f| *f == Fixed::Object).collect() });
+        };
+        let beta = contrast_beta(rgb, w, roi);
+        let initial = label.clone();
+        if let Some((fg_model, bg_model)) = models {
+            // Models learned elsewhere (the previous frame): one cut, no re-estimation, so that what the
+            // prior got wrong (a finger now over the object) cannot leak into the object model.
+            let unary = Unary { fg: fg_model, bg: bg_model };
+            label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
+        } else {
+            for round in 0..cfg.rounds.max(1) {
+                let Some((fg_model, bg_model)) = fit_models(rgb, &label, cfg.components, round as u64) else { break };
+                let unary = Unary { fg: &fg_model, bg: &bg_model };
+                label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
+            }
+        }
+        // The object is what is connected to the seeds.
+        // Seeds: the positive clicks, and in tracking everything the prior and the cut agree on, so
+        // that parts a finger splits off the prior are kept.
+        let mut seeds: Vec<usize> = pos.iter().map(|&(x, y)| y as usize * w + x as usize).collect();
+        if keep_initial {
+            seeds.extend((0..w * h).filter(|&i| initial[i] && label[i]));
+        }
+        let data = super::distance::connected_to(&label, w, h, &seeds);
+        Ok(Mask { width: w, height: h, data })
+    }
+}
+
+/// Pixels 4-connected to `start` whose colour is within `tolerance` (8-bit levels, Euclidean) of the
+/// start pixel's, no farther than `radius` from it.
+fn similar_patch(
+    rgb: &[[u8; 3]],
+    w: usize,
+    h: usize,
+    start: (usize, usize),
+    tolerance: f32,
+    radius: f32,
+) -> Vec<usize> {
+    let s = start.1 * w + start.0;
+    let reference = rgb[s];
+    let t2 = tolerance * tolerance;
+    let mut seen = vec![false; w * h];
+    let mut stack = vec![s];
+    seen[s] = true;
+    let mut out = Vec::new();
+    while let Some(i) = stack.pop() {
+        out.push(i);
+        let (x, y) = (i % w, i / w);
+        let mut visit = |j: usize| {
+            let (jx, jy) = ((j % w) as f32, (j / w) as f32);
+            let far = (jx - start.0 as f32).powi(2) + (jy - start.1 as f32).powi(2) > radius * radius;
+            if !seen[j] && !far && colour_dist2(rgb[j], reference) <= t2 {
+                seen[j] = true;
+                stack.push(j);
+            }
+        };
+        if x > 0 {
+            visit(i - 1);
+        }
+        if x + 1 < w {
+            visit(i + 1);
+        }
+        if y > 0 {
+            visit(i - w);
+        }
+        if y + 1 < h {
+            visit(i + w);
+        }
+    }
+    out
+}
+
+/// Object and background colour models from a labelling.
+pub fn fit_models(rgb: &[[u8; 3]], label: &[bool], components: usize, seed: u64) -> Option<(Gmm, Gmm)> {
+    let fg: Vec<[u8; 3]> = rgb.iter().zip(label).filter(|(_, l)| **l).map(|(c, _)| *c).collect();
+    let bg: Vec<[u8; 3]> = rgb.iter().zip(label).filter(|(_, l)| !**l).map(|(c, _)| *c).collect();
+    Some((Gmm::fit(&fg, components, seed)?, Gmm::fit(&bg, components, seed + 7)?))
+}
+
+/// (x0, y0, x1, y1) of the pixels, grown by one and clipped.
+fn bounds(pixels: &[usize], w: usize, h: usize) -> Option<(usize, usize, usize, usize)> {
+    let mut b: Option<(usize, usize, usize, usize)> = None;
+    for &i in pixels {
+        let (x, y) = (i % w, i / w);
+        b = Some(b.map_or((x, y, x, y), |(x0, y0, x1, y1)| (x0.min(x), y0.min(y), x1.max(x), y1.max(y))));
+    }
+    b.map(|(x0, y0, x1, y1)| (x0.saturating_sub(1), y0.saturating_sub(1), (x1 + 1).min(w - 1), (y1 + 1).min(h - 1)))
+}
+
+fn colour_dist2(a: [u8; 3], b: [u8; 3]) -> f32 {
+    (0..3).map(|c| (f32::from(a[c]) - f32::from(b[c])).powi(2)).sum()
+}
+
+/// GrabCut's beta: 1 / (2 E[|c_p - c_q|^2]) over neighbouring pixels of the region.
+fn contrast_beta(rgb: &[[u8; 3]], w: usize, (x0, y0, x1, y1): (usize, usize, usize, usize)) -> f32 {
+    let (mut s, mut n) = (0.0f64, 0usize);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let i = y * w + x;
+            if x < x1 {
+                s += f64::from(colour_dist2(rgb[i], rgb[i + 1]));
+                n += 1;
+            }
+            if y < y1 {
+                s += f64::from(colour_dist2(rgb[i], rgb[i + w]));
+                n += 1;
+            }
+        }
+    }
+    let mean = (s / n.max(1) as f64).max(1e-6);
+    (0.5 / mean) as f32
+}
+
+/// The per-pixel terms of the cut: object and background colour models.
+struct Unary<'a> {
+    fg: &'a Gmm,
+    bg: &'a Gmm,
+}
+
+/// One graph cut over the region: returns the new labelling (outside the region and on fixed pixels
+/// the labels are kept).
+#[allow(clippy::too_many_arguments)]
+fn cut(
+    rgb: &[[u8; 3]],
+    w: usize,
+    (x0, y0, x1, y1): (usize, usize, usize, usize),
+    fixed: &[Fixed],
+    label: &[bool],
+    unary: &Unary,
+    gamma: f32,
+    beta: f32,
+) -> Vec<bool> {
+    const HARD: f32 = 1.0e6;
+    let (rw, rh) = (x1 - x0 + 1, y1 - y0 + 1);
+    let mut g = Graph::with_capacity(rw * rh, 2 * rw * rh);
+    for _ in 0..rw * rh {
+        g.add_node();
+    }
+    let node = |x: usize, y: usize| (y - y0) * rw + (x - x0);
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let i = y * w + x;
+            let n = node(x, y);
+            match fixed[i] {
+                Fixed::Object => g.add_terminal(n, HARD, 0.0),
+                Fixed::Background => g.add_terminal(n, 0.0, HARD),
+                Fixed::Free => {
+                    // Source = object: cutting the source link means "background" and costs -log p_bg.
+                    let cost_bg = (-unary.bg.log_likelihood(rgb[i])) as f32;
+                    let cost_fg = (-unary.fg.log_likelihood(rgb[i])) as f32;
+                    let m = cost_bg.min(cost_fg);
+                    g.add_terminal(n, cost_bg - m, cost_fg - m);
+                }
+            }
+            for (dx, dy) in [(1usize, 0usize), (0, 1)] {
+                let (nx, ny) = (x + dx, y + dy);
+                if nx > x1 || ny > y1 {
+                    continue;
+                }
+                let c = gamma * (-beta * colour_dist2(rgb[i], rgb[ny * w + nx])).exp();
+                g.add_edge(n, node(nx, ny), c, c);
+            }
+        }
+    }
+    g.max_flow();
+    let mut out = label.to_vec();
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            out[y * w + x] = g.is_source_side(node(x, y));
+        }
+    }
+    out
+}

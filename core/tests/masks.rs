@@ -1,0 +1,140 @@
+//! Masks from clicks on synthetic hand-held scans, scored against the rendered ground-truth masks:
+//! one click segments the first frame, the tracker carries it on, and a correction click on a bad
+//! frame repairs it and the frames after it without touching the other keyframe.
+
+mod common;
+
+use common::{first_frames, synthetic_scan};
+use fmov_core::masks::propagate::{Keyframes, masks_from_clicks};
+use fmov_core::masks::segment::GraphCutSegmenter;
+use fmov_core::masks::track::BuiltinTracker;
+use fmov_core::masks::{Click, Mask};
+use fmov_core::scan::Scan;
+use fmov_core::synth::SynthOptions;
+use std::sync::atomic::AtomicBool;
+
+/// A scan whose rendered masks are moved to `truth/`, leaving it without masks.
+fn scan_without_masks(frames: usize) -> (tempfile::TempDir, Scan, Vec<Mask>) {
+    let options = SynthOptions { frames: 100, seed: 5, occluder: true, moving_camera: true, ..SynthOptions::default() };
+    let (dir, scan) = synthetic_scan("005_tomato_soup_can", &options);
+    let scan = first_frames(scan, frames);
+    let truth: Vec<Mask> =
+        (0..frames).map(|i| Mask::from_grey(&scan.load_mask(i).expect("mask").expect("present"))).collect();
+    std::fs::remove_dir_all(scan.root.join("masks")).expect("remove masks");
+    let scan = Scan::open(&scan.root).expect("reopen");
+    (dir, scan, truth)
+}
+
+/// The pixel deepest inside a mask: where a user would click on the object.
+fn centre_click(mask: &Mask) -> Click {
+    let d = fmov_core::masks::distance::distance_to(&mask.data, mask.width, mask.height, true);
+    let (i, _) = d.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).expect("pixels");
+    Click { x: (i % mask.width) as f32, y: (i / mask.width) as f32, positive: true }
+}
+
+/// Clicks as a user gives them on `frame`: one on the object, then up to two more on the largest
+/// mistake of the mask they give (a negative click on a wrongly included part; with `positive_fixes`,
+/// a positive click on a missed part when that is the larger mistake).
+fn user_clicks(scan: &Scan, frame: usize, truth: &Mask, positive_fixes: bool) -> Vec<Click> {
+    use fmov_core::masks::segment::Segmenter;
+    let image = scan.load_frame(frame).expect("frame");
+    let seg = GraphCutSegmenter::default();
+    let mut clicks = vec![centre_click(truth)];
+    for _ in 0..2 {
+        let mask = seg.segment(&image, &clicks, None).expect("segment");
+        if mask.iou(truth) >= 0.95 {
+            break;
+        }
+        let deepest = |wrong: Vec<bool>| {
+            let d = fmov_core::masks::distance::distance_to(&wrong, mask.width, mask.height, true);
+            let (i, depth) = d.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|(i, d)| (i, *d)).expect("px");
+            (Click { x: (i % mask.width) as f32, y: (i / mask.width) as f32, positive: false }, depth)
+        };
+        let (neg, neg_depth) = deepest(mask.data.iter().zip(&truth.data).map(|(m, t)| *m && !*t).collect());
+        let (mut pos, pos_depth) = deepest(mask.data.iter().zip(&truth.data).map(|(m, t)| !*m && *t).collect());
+        pos.positive = true;
+        let (click, depth) = if positive_fixes && pos_depth > neg_depth { (pos, pos_depth) } else { (neg, neg_depth) };
+        if depth < 2.0 {
+            break;
+        }
+        clicks.push(click);
+    }
+    clicks
+}
+
+fn ious(scan: &Scan, truth: &[Mask]) -> Vec<f64> {
+    let scan = Scan::open(&scan.root).expect("reopen");
+    (0..truth.len())
+        .map(|i| scan.load_mask(i).expect("mask").map_or(0.0, |m| Mask::from_grey(&m).iou(&truth[i])))
+        .collect()
+}
+
+fn run(scan: &Scan, frame: usize, clicks: &[Click]) {
+    masks_from_clicks(
+        scan,
+        frame,
+        clicks,
+        &GraphCutSegmenter::default(),
+        &BuiltinTracker::default(),
+        &mut |_, _| {},
+        &AtomicBool::new(false),
+    )
+    .expect("masks");
+}
+
+#[test]
+fn one_click_segments_and_tracks_the_object() {
+    let (_dir, scan, truth) = scan_without_masks(20);
+    // The protocol: one positive click, at most two negative ones.
+    let clicks = user_clicks(&scan, 0, &truth[0], false);
+    assert!(clicks.len() <= 3 && clicks.iter().filter(|c| c.positive).count() == 1);
+    run(&scan, 0, &clicks);
+    let iou = ious(&scan, &truth);
+    let mean = iou.iter().sum::<f64>() / iou.len() as f64;
+    println!("IoU per frame: {:?}", iou.iter().map(|v| (v * 1000.0).round() / 1000.0).collect::<Vec<_>>());
+    assert!(mean >= 0.9, "mean IoU {mean:.3}");
+    assert!(iou.iter().all(|&v| v >= 0.7), "a frame below 0.7: {iou:?}");
+}
+
+#[test]
+fn a_correction_repairs_the_frames_after_it_and_keeps_the_other_keyframe() {
+    let (_dir, scan, truth) = scan_without_masks(16);
+    // A bad start: the click lands on the background beside the object, so every mask is wrong.
+    let (x0, y0, _, _) = truth[0].bounding_box().expect("object");
+    let bad = Click { x: x0.saturating_sub(30) as f32, y: y0 as f32, positive: true };
+    run(&scan, 0, &[bad]);
+    let before = ious(&scan, &truth);
+    let first_mask = std::fs::read(scan.root.join("masks/000000.png")).expect("keyframe mask");
+    // The user corrects frame 8.
+    let scan = Scan::open(&scan.root).expect("reopen");
+    run(&scan, 8, &user_clicks(&scan, 8, &truth[8], true));
+    let after = ious(&scan, &truth);
+    println!("before {before:?}\nafter {after:?}");
+    for i in 8..16 {
+        assert!(after[i] >= before[i] + 0.3 && after[i] >= 0.75, "frame {i}: {:.3} -> {:.3}", before[i], after[i]);
+    }
+    assert_eq!(std::fs::read(scan.root.join("masks/000000.png")).expect("mask"), first_mask, "keyframe 0 kept");
+    let keys = Keyframes::read(&Scan::open(&scan.root).expect("reopen")).expect("keyframes");
+    assert_eq!(keys.keyframes.iter().map(|k| k.frame).collect::<Vec<_>>(), vec![0, 8]);
+    let backups = std::fs::read_dir(&scan.root)
+        .expect("list")
+        .filter(|e| e.as_ref().is_ok_and(|e| e.file_name().to_string_lossy().starts_with("masks.backup-")))
+        .count();
+    assert_eq!(backups, 1, "the first run had nothing to back up, the correction backed up its masks");
+}
+
+#[test]
+fn bad_clicks_are_refused_clearly() {
+    let (_dir, scan, _truth) = scan_without_masks(3);
+    let seg = GraphCutSegmenter::default();
+    let tracker = BuiltinTracker::default();
+    let none = AtomicBool::new(false);
+    let outside = Click { x: 5000.0, y: 10.0, positive: true };
+    let err = masks_from_clicks(&scan, 0, &[outside], &seg, &tracker, &mut |_, _| {}, &none).expect_err("outside");
+    assert!(err.to_string().contains("outside the 640 x 480 image"), "{err}");
+    let neg_only = Click { x: 10.0, y: 10.0, positive: false };
+    let err = masks_from_clicks(&scan, 0, &[neg_only], &seg, &tracker, &mut |_, _| {}, &none).expect_err("no pos");
+    assert!(err.to_string().contains("positive click"), "{err}");
+    let err = masks_from_clicks(&scan, 7, &[neg_only], &seg, &tracker, &mut |_, _| {}, &none).expect_err("frame");
+    assert!(err.to_string().contains("frame 7 does not exist"), "{err}");
+}
