@@ -10,6 +10,7 @@ pub mod geometry;
 pub mod masks;
 pub mod matching;
 pub mod mesh;
+pub mod pnp;
 pub mod reconstruct;
 pub mod render;
 pub mod scan;
