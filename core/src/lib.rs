@@ -16,3 +16,4 @@ pub mod render;
 pub mod scan;
 pub mod synth;
 pub mod train;
+pub mod virtual_camera;
