@@ -46,35 +46,44 @@ pub fn distance_to(set: &[bool], w: usize, h: usize, outside: bool) -> Vec<f32> 
     d.into_iter().map(|v| v as f32 / 3.0).collect()
 }
 
-/// The `true` pixels of `label` 4-connected to any of `seeds` (seeds that are not `true` are ignored).
-pub fn connected_to(label: &[bool], w: usize, h: usize, seeds: &[usize]) -> Vec<bool> {
-    let mut out = vec![false; label.len()];
-    let mut stack: Vec<usize> = seeds.iter().copied().filter(|&s| s < label.len() && label[s]).collect();
-    for &s in &stack {
-        out[s] = true;
+/// The pixels reached from `seeds` through 4-neighbours that `accept` (seeds included only if
+/// accepted), as a membership vector.
+pub fn flood(w: usize, h: usize, seeds: &[usize], mut accept: impl FnMut(usize) -> bool) -> Vec<bool> {
+    let mut out = vec![false; w * h];
+    let mut stack = Vec::new();
+    for &s in seeds {
+        if s < w * h && !out[s] && accept(s) {
+            out[s] = true;
+            stack.push(s);
+        }
     }
     while let Some(i) = stack.pop() {
         let (x, y) = (i % w, i / w);
-        let mut visit = |j: usize| {
-            if label[j] && !out[j] {
+        let neighbours =
+            [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)];
+        for j in neighbours.into_iter().flatten() {
+            if !out[j] && accept(j) {
                 out[j] = true;
                 stack.push(j);
             }
-        };
-        if x > 0 {
-            visit(i - 1);
-        }
-        if x + 1 < w {
-            visit(i + 1);
-        }
-        if y > 0 {
-            visit(i - w);
-        }
-        if y + 1 < h {
-            visit(i + w);
         }
     }
     out
+}
+
+/// The `true` pixels of `label` 4-connected to any of `seeds` (seeds that are not `true` are ignored).
+pub fn connected_to(label: &[bool], w: usize, h: usize, seeds: &[usize]) -> Vec<bool> {
+    flood(w, h, seeds, |i| label[i])
+}
+
+/// Bounding box (x0, y0, x1, y1, inclusive) of the `true` pixels of a row-major image `w` wide.
+pub fn bounding_box(set: &[bool], w: usize) -> Option<(usize, usize, usize, usize)> {
+    let mut b: Option<(usize, usize, usize, usize)> = None;
+    for (i, _) in set.iter().enumerate().filter(|(_, m)| **m) {
+        let (x, y) = (i % w, i / w);
+        b = Some(b.map_or((x, y, x, y), |(x0, y0, x1, y1)| (x0.min(x), y0.min(y), x1.max(x), y1.max(y))));
+    }
+    b
 }
 
 #[cfg(test)]

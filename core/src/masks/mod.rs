@@ -67,12 +67,7 @@ impl Mask {
 
     /// (x0, y0, x1, y1), inclusive; None when empty.
     pub fn bounding_box(&self) -> Option<(usize, usize, usize, usize)> {
-        let mut b: Option<(usize, usize, usize, usize)> = None;
-        for (i, _) in self.data.iter().enumerate().filter(|(_, m)| **m) {
-            let (x, y) = (i % self.width, i / self.width);
-            b = Some(b.map_or((x, y, x, y), |(x0, y0, x1, y1)| (x0.min(x), y0.min(y), x1.max(x), y1.max(y))));
-        }
-        b
+        distance::bounding_box(&self.data, self.width)
     }
 
     /// Intersection over union with another mask of the same size (1 when both are empty).

@@ -249,35 +249,12 @@ fn similar_patch(
     let s = start.1 * w + start.0;
     let reference = rgb[s];
     let t2 = tolerance * tolerance;
-    let mut seen = vec![false; w * h];
-    let mut stack = vec![s];
-    seen[s] = true;
-    let mut out = Vec::new();
-    while let Some(i) = stack.pop() {
-        out.push(i);
-        let (x, y) = (i % w, i / w);
-        let mut visit = |j: usize| {
-            let (jx, jy) = ((j % w) as f32, (j / w) as f32);
-            let far = (jx - start.0 as f32).powi(2) + (jy - start.1 as f32).powi(2) > radius * radius;
-            if !seen[j] && !far && colour_dist2(rgb[j], reference) <= t2 {
-                seen[j] = true;
-                stack.push(j);
-            }
-        };
-        if x > 0 {
-            visit(i - 1);
-        }
-        if x + 1 < w {
-            visit(i + 1);
-        }
-        if y > 0 {
-            visit(i - w);
-        }
-        if y + 1 < h {
-            visit(i + w);
-        }
-    }
-    out
+    let inside = super::distance::flood(w, h, &[s], |j| {
+        let (jx, jy) = ((j % w) as f32, (j / w) as f32);
+        let near = (jx - start.0 as f32).powi(2) + (jy - start.1 as f32).powi(2) <= radius * radius;
+        j == s || (near && colour_dist2(rgb[j], reference) <= t2)
+    });
+    (0..w * h).filter(|&i| inside[i]).collect()
 }
 
 /// Object and background colour models from a labelling.

@@ -70,12 +70,7 @@ impl MatchFrame {
 
     /// The mask's bounding box (x0, y0, x1, y1), inclusive; None for an empty mask.
     pub fn mask_box(&self) -> Option<(usize, usize, usize, usize)> {
-        let mut b: Option<(usize, usize, usize, usize)> = None;
-        for (i, _) in self.mask.iter().enumerate().filter(|(_, m)| **m) {
-            let (x, y) = (i % self.width, i / self.width);
-            b = Some(b.map_or((x, y, x, y), |(x0, y0, x1, y1)| (x0.min(x), y0.min(y), x1.max(x), y1.max(y))));
-        }
-        b
+        crate::masks::distance::bounding_box(&self.mask, self.width)
     }
 }
 

@@ -2,6 +2,7 @@
 //! object inside the unit sphere, and the ray sampler's pixel pools.
 
 use crate::camera::Camera;
+use crate::masks::distance::bounding_box as mask_box;
 use crate::scan::{Scan, ScanError};
 use nalgebra::{Isometry3, Point2, Point3, UnitQuaternion, Vector3};
 use thiserror::Error;
@@ -153,18 +154,6 @@ impl RayFrame {
             camera_to_object: object_to_camera.rotation.inverse().cast::<f32>(),
         }
     }
-}
-
-fn mask_box(mask: &[bool], w: usize) -> Option<(usize, usize, usize, usize)> {
-    let mut b: Option<(usize, usize, usize, usize)> = None;
-    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
-        let (x, y) = (i % w, i / w);
-        b = Some(match b {
-            None => (x, y, x, y),
-            Some((x0, y0, x1, y1)) => (x0.min(x), y0.min(y), x1.max(x), y1.max(y)),
-        });
-    }
-    b
 }
 
 /// The mask's bounding box grown by 15 % of its size plus 4 px, clipped to the image.
