@@ -257,13 +257,62 @@ impl MaskTracker for BuiltinTracker {
             prior_band: self.segmenter.config.prior_band * 3.0,
             ..self.segmenter.config
         });
-        wide.refine_with_models(to, &first, (&fg, &bg))
+        // Around the first cut, unless it found nothing (then around the prediction).
+        let around = if first.area() > 0 { &first } else { &predicted };
+        wide.refine_with_models(to, around, (&fg, &bg))
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A yellow square on a grey wall with a little texture.
+    fn square_scene(w: u32, h: u32, square: Option<(u32, u32)>, side: u32) -> RgbImage {
+        RgbImage::from_fn(w, h, |x, y| {
+            if let Some((sx, sy)) = square
+                && (sx..sx + side).contains(&x)
+                && (sy..sy + side).contains(&y)
+            {
+                return image::Rgb([230, 200, 30 + ((x * 7 + y * 3) % 20) as u8]);
+            }
+            image::Rgb([120 + ((x * 5 + y * 11) % 16) as u8, 125, 122])
+        })
+    }
+
+    #[test]
+    fn a_moving_square_is_followed() {
+        let from = square_scene(120, 90, Some((30, 20)), 30);
+        let to = square_scene(120, 90, Some((34, 23)), 30);
+        let mask = Mask {
+            width: 120,
+            height: 90,
+            data: (0..120 * 90).map(|i| (30..60).contains(&(i % 120)) && (20..50).contains(&(i / 120))).collect(),
+        };
+        let truth = Mask {
+            width: 120,
+            height: 90,
+            data: (0..120 * 90).map(|i| (34..64).contains(&(i % 120)) && (23..53).contains(&(i / 120))).collect(),
+        };
+        let reference = Reference { image: &from, mask: &mask };
+        let out = BuiltinTracker::default().propagate(&from, &mask, &to, reference).expect("tracked");
+        assert!(out.iou(&truth) > 0.9, "IoU {}", out.iou(&truth));
+    }
+
+    #[test]
+    fn an_object_that_vanishes_gives_an_empty_mask_not_an_error() {
+        // Small enough that the whole mask lies in the band the cut decides again.
+        let from = square_scene(120, 90, Some((30, 20)), 10);
+        let to = square_scene(120, 90, None, 10);
+        let mask = Mask {
+            width: 120,
+            height: 90,
+            data: (0..120 * 90).map(|i| (30..40).contains(&(i % 120)) && (20..30).contains(&(i / 120))).collect(),
+        };
+        let reference = Reference { image: &from, mask: &mask };
+        let out = BuiltinTracker::default().propagate(&from, &mask, &to, reference).expect("no error");
+        assert!(out.area() < 50, "area {}", out.area());
+    }
 
     #[test]
     fn similarity_fit_recovers_a_known_motion() {
