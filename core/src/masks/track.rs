@@ -88,10 +88,7 @@ impl Similarity {
 }
 
 fn grey(img: &RgbImage) -> Result<Image<f32, 1>, MaskError> {
-    let data: Vec<f32> = img
-        .pixels()
-        .map(|p| (0.299 * f32::from(p.0[0]) + 0.587 * f32::from(p.0[1]) + 0.114 * f32::from(p.0[2])) / 255.0)
-        .collect();
+    let data: Vec<f32> = img.pixels().map(|p| crate::matching::luma(p.0) / 255.0).collect();
     Image::new(ImageSize { width: img.width() as usize, height: img.height() as usize }, data)
         .map_err(|e| MaskError::Frame { frame: 0, reason: e.to_string() })
 }
@@ -280,20 +277,19 @@ mod tests {
         })
     }
 
+    /// The mask of `square_scene`'s square.
+    fn square_mask(w: usize, h: usize, (sx, sy): (usize, usize), side: usize) -> Mask {
+        let data =
+            (0..w * h).map(|i| (sx..sx + side).contains(&(i % w)) && (sy..sy + side).contains(&(i / w))).collect();
+        Mask { width: w, height: h, data }
+    }
+
     #[test]
     fn a_moving_square_is_followed() {
         let from = square_scene(120, 90, Some((30, 20)), 30);
         let to = square_scene(120, 90, Some((34, 23)), 30);
-        let mask = Mask {
-            width: 120,
-            height: 90,
-            data: (0..120 * 90).map(|i| (30..60).contains(&(i % 120)) && (20..50).contains(&(i / 120))).collect(),
-        };
-        let truth = Mask {
-            width: 120,
-            height: 90,
-            data: (0..120 * 90).map(|i| (34..64).contains(&(i % 120)) && (23..53).contains(&(i / 120))).collect(),
-        };
+        let mask = square_mask(120, 90, (30, 20), 30);
+        let truth = square_mask(120, 90, (34, 23), 30);
         let reference = Reference { image: &from, mask: &mask };
         let out = BuiltinTracker::default().propagate(&from, &mask, &to, reference).expect("tracked");
         assert!(out.iou(&truth) > 0.9, "IoU {}", out.iou(&truth));
@@ -304,11 +300,7 @@ mod tests {
         // Small enough that the whole mask lies in the band the cut decides again.
         let from = square_scene(120, 90, Some((30, 20)), 10);
         let to = square_scene(120, 90, None, 10);
-        let mask = Mask {
-            width: 120,
-            height: 90,
-            data: (0..120 * 90).map(|i| (30..40).contains(&(i % 120)) && (20..30).contains(&(i / 120))).collect(),
-        };
+        let mask = square_mask(120, 90, (30, 20), 10);
         let reference = Reference { image: &from, mask: &mask };
         let out = BuiltinTracker::default().propagate(&from, &mask, &to, reference).expect("no error");
         assert!(out.area() < 50, "area {}", out.area());

@@ -38,6 +38,11 @@ pub enum MatchError {
     Scan(#[from] ScanError),
 }
 
+/// Grey level (Rec. 601 luma, 0..255) of an RGB pixel.
+pub fn luma(c: [u8; 3]) -> f32 {
+    0.299 * f32::from(c[0]) + 0.587 * f32::from(c[1]) + 0.114 * f32::from(c[2])
+}
+
 /// One frame as a matcher sees it: grey levels in 0..255 (row-major) and the object mask.
 #[derive(Debug, Clone)]
 pub struct MatchFrame {
@@ -50,10 +55,7 @@ pub struct MatchFrame {
 
 impl MatchFrame {
     pub fn from_rgb(index: usize, rgb: &image::RgbImage, mask: &image::GrayImage) -> Self {
-        let grey = rgb
-            .pixels()
-            .map(|p| 0.299 * f32::from(p.0[0]) + 0.587 * f32::from(p.0[1]) + 0.114 * f32::from(p.0[2]))
-            .collect();
+        let grey = rgb.pixels().map(|p| luma(p.0)).collect();
         let mask = mask.pixels().map(|p| p.0[0] > 127).collect();
         Self { index, width: rgb.width() as usize, height: rgb.height() as usize, grey, mask }
     }
