@@ -13,19 +13,25 @@ pub struct PoseMlpConfig {
     pub frequencies: usize,
     pub sigma: f32,
     pub hidden: [usize; 2],
+    /// Two more outputs: the object centre's offset from the optical axis (the 6-DoF ablation, and
+    /// the real-camera-only variant, where the object is not on the axis).
+    #[serde(default)]
+    pub six_dof: bool,
 }
 
 impl Default for PoseMlpConfig {
     fn default() -> Self {
-        Self { frequencies: 128, sigma: 10.0, hidden: [64, 64] }
+        Self { frequencies: 128, sigma: 10.0, hidden: [64, 64], six_dof: false }
     }
 }
 
-/// A 4-DoF pose: the object's rotation (axis-angle, radians) and its distance along the optical axis.
+/// A 4-DoF pose: the object's rotation (axis-angle, radians) and its distance along the optical axis;
+/// with six DoF also the centre's offset (x / z, y / z) from the axis (zero otherwise).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VirtualPose {
     pub rotation: [f32; 3],
     pub distance: f32,
+    pub offset: [f32; 2],
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -78,7 +84,8 @@ impl PoseMlp {
     pub fn new(config: PoseMlpConfig, frames: usize, base_distance: f32, seed: u64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let frequencies: Vec<f32> = (0..config.frequencies).map(|_| config.sigma * standard_normal(&mut rng)).collect();
-        let sizes = vec![2 * config.frequencies, config.hidden[0], config.hidden[1], 4];
+        let outputs = if config.six_dof { 6 } else { 4 };
+        let sizes = vec![2 * config.frequencies, config.hidden[0], config.hidden[1], outputs];
         let mut params = Vec::new();
         for (l, w) in sizes.windows(2).enumerate() {
             let (n_in, n_out) = (w[0], w[1]);
@@ -122,15 +129,26 @@ impl PoseMlp {
             p += n_in * n_out + n_out;
         }
         let out = &s.a[layers];
-        VirtualPose { rotation: [out[0], out[1], out[2]], distance: self.base_distance * out[3].exp() }
+        let offset = if out.len() > 4 { [out[4], out[5]] } else { [0.0; 2] };
+        VirtualPose { rotation: [out[0], out[1], out[2]], distance: self.base_distance * out[3].exp(), offset }
     }
 
     /// Adds d loss / d params into `grad`, given d loss / d rotation and d loss / d distance for the
-    /// pose the last `forward` with `s` returned.
-    pub fn backward(&self, s: &PoseScratch, d_rotation: [f32; 3], d_distance: f32, grad: &mut [f32]) {
+    /// pose the last `forward` with `s` returned (and d loss / d offset, ignored with four DoF).
+    pub fn backward(
+        &self,
+        s: &PoseScratch,
+        d_rotation: [f32; 3],
+        d_distance: f32,
+        d_offset: [f32; 2],
+        grad: &mut [f32],
+    ) {
         let layers = self.sizes.len() - 1;
         let distance = self.base_distance * s.a[layers][3].exp();
         let mut delta = vec![d_rotation[0], d_rotation[1], d_rotation[2], d_distance * distance];
+        if self.sizes[layers] > 4 {
+            delta.extend(d_offset);
+        }
         let mut p_end = self.params.len();
         for l in (0..layers).rev() {
             let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
@@ -164,14 +182,16 @@ mod tests {
     use super::*;
 
     fn loss(pose: &VirtualPose) -> f32 {
-        // Any smooth function of all four outputs.
+        // Any smooth function of all the outputs.
         let [a, b, c] = pose.rotation;
-        (a - 0.3).powi(2) + 0.5 * (b + 0.2).powi(2) + a * c + (pose.distance - 0.45).powi(2)
+        let [x, y] = pose.offset;
+        (a - 0.3).powi(2) + 0.5 * (b + 0.2).powi(2) + a * c + (pose.distance - 0.45).powi(2) + x * y + 0.3 * x
     }
 
-    fn d_loss(pose: &VirtualPose) -> ([f32; 3], f32) {
+    fn d_loss(pose: &VirtualPose) -> ([f32; 3], f32, [f32; 2]) {
         let [a, b, c] = pose.rotation;
-        ([2.0 * (a - 0.3) + c, b + 0.2, a], 2.0 * (pose.distance - 0.45))
+        let [x, y] = pose.offset;
+        ([2.0 * (a - 0.3) + c, b + 0.2, a], 2.0 * (pose.distance - 0.45), [y + 0.3, x])
     }
 
     #[test]
@@ -195,7 +215,13 @@ mod tests {
 
     #[test]
     fn parameter_gradients_match_finite_differences() {
-        let mut net = PoseMlp::new(PoseMlpConfig { frequencies: 8, sigma: 2.0, hidden: [6, 5] }, 20, 0.5, 3);
+        for six_dof in [false, true] {
+            check_parameter_gradients(six_dof);
+        }
+    }
+
+    fn check_parameter_gradients(six_dof: bool) {
+        let mut net = PoseMlp::new(PoseMlpConfig { frequencies: 8, sigma: 2.0, hidden: [6, 5], six_dof }, 20, 0.5, 3);
         // Move the output layer off zero so every path carries gradient.
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         for p in net.params.iter_mut() {
@@ -204,9 +230,9 @@ mod tests {
         let mut s = PoseScratch::default();
         let frame = 7;
         let pose = net.forward(frame, &mut s);
-        let (dr, dd) = d_loss(&pose);
+        let (dr, dd, doff) = d_loss(&pose);
         let mut grad = vec![0.0; net.params.len()];
-        net.backward(&s, dr, dd, &mut grad);
+        net.backward(&s, dr, dd, doff, &mut grad);
         let eps = 1e-3;
         let mut checked = 0;
         for k in (0..net.params.len()).step_by(3) {
@@ -226,7 +252,8 @@ mod tests {
     #[test]
     fn it_can_fit_a_smooth_trajectory() {
         // Gradient descent with Adam on 30 frames of a turning object.
-        let mut net = PoseMlp::new(PoseMlpConfig { frequencies: 32, sigma: 2.0, hidden: [32, 32] }, 30, 0.5, 5);
+        let mut net =
+            PoseMlp::new(PoseMlpConfig { frequencies: 32, sigma: 2.0, hidden: [32, 32], six_dof: false }, 30, 0.5, 5);
         let target = |f: usize| ([0.05 * f as f32, 0.3 * (f as f32 * 0.2).sin(), 0.0], 0.5 + 0.002 * f as f32);
         let mut adam = crate::train::adam::Adam::new(net.params.len());
         let mut s = PoseScratch::default();
@@ -239,7 +266,7 @@ mod tests {
                 let (r, d) = target(f);
                 let dr = [0, 1, 2].map(|k| 2.0 * (p.rotation[k] - r[k]) / 30.0);
                 total += (0..3).map(|k| (p.rotation[k] - r[k]).powi(2)).sum::<f32>() + (p.distance - d).powi(2);
-                net.backward(&s, dr, 2.0 * (p.distance - d) / 30.0, &mut grad);
+                net.backward(&s, dr, 2.0 * (p.distance - d) / 30.0, [0.0; 2], &mut grad);
             }
             adam.update(&mut net.params, &grad, 3e-3);
             if it == 599 {

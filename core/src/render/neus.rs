@@ -18,6 +18,9 @@ pub struct Sample {
     /// Length of the section this sample stands for.
     pub delta: f32,
     pub rgb: [f32; 3],
+    /// A loss's direct gradient with respect to this sample's weight (the match loss, a weighted sum
+    /// of per-sample reprojection errors); zero for colour and mask alone.
+    pub d_weight: f32,
 }
 
 /// Per-sample values kept from the forward pass.
@@ -103,7 +106,7 @@ pub fn composite_backward(
     grads: &mut [SampleGrad],
 ) -> f32 {
     // G_i = dL/dw_i; R_i = sum_{j>i} alpha_j G_j prod_{i<k<j} (1 - alpha_k): dL/dalpha_i = T_i (G_i - R_i).
-    let g = |s: &Sample| d_rgb[0] * s.rgb[0] + d_rgb[1] * s.rgb[1] + d_rgb[2] * s.rgb[2] + d_opacity;
+    let g = |s: &Sample| d_rgb[0] * s.rgb[0] + d_rgb[1] * s.rgb[1] + d_rgb[2] * s.rgb[2] + d_opacity + s.d_weight;
     let mut rest = 0.0;
     let mut d_inv_s = 0.0;
     for i in (0..samples.len()).rev() {
@@ -145,6 +148,7 @@ mod tests {
                 cos: rng.random_range(-0.95..0.3),
                 delta: rng.random_range(0.01..0.05),
                 rgb: [rng.random(), rng.random(), rng.random()],
+                d_weight: rng.random_range(-1.0..1.0),
             })
             .collect()
     }
@@ -152,7 +156,9 @@ mod tests {
     fn loss(samples: &[Sample], inv_s: f32, anneal: f32) -> f64 {
         let mut st = vec![SampleState::default(); samples.len()];
         let o = composite(samples, inv_s, anneal, &mut st);
-        f64::from(0.3 * o.rgb[0] - 0.8 * o.rgb[1] + 0.5 * o.rgb[2] + 1.7 * o.opacity)
+        // The d_weight term stands for a loss that weights per-sample values (the match loss).
+        let weighted: f32 = samples.iter().zip(&st).map(|(s, st)| s.d_weight * st.weight).sum();
+        f64::from(0.3 * o.rgb[0] - 0.8 * o.rgb[1] + 0.5 * o.rgb[2] + 1.7 * o.opacity + weighted)
     }
 
     #[test]
@@ -201,7 +207,13 @@ mod tests {
     #[test]
     fn opaque_surface_gives_full_opacity() {
         let samples: Vec<Sample> = (0..64)
-            .map(|i| Sample { sdf: 0.5 - i as f32 / 64.0, cos: -1.0, delta: 1.0 / 64.0, rgb: [0.2, 0.4, 0.6] })
+            .map(|i| Sample {
+                sdf: 0.5 - i as f32 / 64.0,
+                cos: -1.0,
+                delta: 1.0 / 64.0,
+                rgb: [0.2, 0.4, 0.6],
+                d_weight: 0.0,
+            })
             .collect();
         let mut st = vec![SampleState::default(); samples.len()];
         let o = composite(&samples, 400.0, 1.0, &mut st);

@@ -3,6 +3,7 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod data;
+pub mod mlp_poses;
 pub mod pose;
 mod ray;
 pub mod trainer;

@@ -25,6 +25,24 @@ pub(super) struct RayJob {
     /// Frame the ray belongs to and its camera-frame direction (for pose gradients).
     pub(super) frame: u32,
     pub(super) d_cam: Vector3<f32>,
+    /// A match ray: only the match loss (no colour, no mask) against where frame `other` saw it.
+    pub(super) matched: Option<MatchTarget>,
+}
+
+/// The other end of a 2D match: frame and point on its normalised (undistorted) image plane.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct MatchTarget {
+    pub(super) frame: u32,
+    pub(super) point: [f64; 2],
+}
+
+/// Where a match ray's samples are projected to: the other frame's pose (ray camera) and the map from
+/// its ray camera to its real camera (the inverse of the virtual camera's direction map).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct MatchProjection {
+    pub(super) pose: nalgebra::Isometry3<f64>,
+    pub(super) unview: nalgebra::Matrix3<f64>,
+    pub(super) target: [f64; 2],
 }
 
 /// Per-thread state: gradient accumulators and scratch buffers.
@@ -37,6 +55,9 @@ pub(super) struct Worker {
     pub(super) colour_l1: f64,
     pub(super) mask_bce: f64,
     pub(super) eikonal: f64,
+    /// Sum over match rays of the weighted reprojection error (pixels), and their count.
+    pub(super) match_px: f64,
+    pub(super) match_rays: usize,
     pub(super) samples: usize,
     pub(super) eval: EvalScratch,
     pub(super) mlp_scratch: Vec<MlpScratch>,
@@ -62,6 +83,8 @@ impl Worker {
             colour_l1: 0.0,
             mask_bce: 0.0,
             eikonal: 0.0,
+            match_px: 0.0,
+            match_rays: 0,
             samples: 0,
             eval: EvalScratch::new(fields),
             mlp_scratch: Vec::new(),
@@ -85,6 +108,8 @@ impl Worker {
         self.colour_l1 = 0.0;
         self.mask_bce = 0.0;
         self.eikonal = 0.0;
+        self.match_px = 0.0;
+        self.match_rays = 0;
         self.samples = 0;
         self.pose_grad.iter_mut().for_each(|g| *g = [0.0; 6]);
     }
@@ -98,6 +123,10 @@ pub(super) struct Scales {
     pub(super) colour: f32,
     pub(super) mask: f32,
     pub(super) eikonal: f32,
+    /// Match loss per match ray (L1 of the reprojection error in pixels).
+    pub(super) matching: f32,
+    /// Focal length in pixels: the match loss is measured in pixels of the raw image.
+    pub(super) focal: f32,
 }
 
 /// What every ray of a step shares.
@@ -132,16 +161,30 @@ pub(super) fn render_and_backprop(ctx: &StepContext, job: &RayJob, w: &mut Worke
     });
     if !hit {
         // Nothing to render: opacity 0. Right outside the mask; inside it there is no gradient to give.
-        if !job.mask_unknown {
+        if !job.mask_unknown && job.matched.is_none() {
             w.mask_bce += f64::from(bce(0.0, target_opacity));
         }
         return;
     }
     match poses {
-        None => render_samples(fields, anneal, job, scales, w, None),
+        None => {
+            render_samples(fields, anneal, job, scales, w, None, None);
+        }
         Some(ctx) => {
             let mut g = RayGrad::default();
-            render_samples(fields, anneal, job, scales, w, Some(&mut g));
+            let projection = job.matched.map(|m| MatchProjection {
+                pose: ctx.poses[m.frame as usize],
+                unview: ctx.unview.as_ref().map_or_else(nalgebra::Matrix3::identity, |u| u[m.frame as usize]),
+                target: m.point,
+            });
+            let matching = projection.as_ref().map(|p| (p, &ctx.norm));
+            let other = render_samples(fields, anneal, job, scales, w, Some(&mut g), matching);
+            if let (Some(m), Some(d)) = (job.matched, other) {
+                let acc = &mut w.pose_grad[m.frame as usize];
+                for k in 0..6 {
+                    acc[k] += d[k];
+                }
+            }
             let f = job.frame as usize;
             let d = super::pose::pose_gradient(&ctx.poses[f], &ctx.norm, &job.d_cam.cast::<f64>(), &g);
             let acc = &mut w.pose_grad[f];
@@ -158,6 +201,8 @@ pub(super) fn render_and_backprop(ctx: &StepContext, job: &RayJob, w: &mut Worke
 pub(super) struct PoseContext {
     pub(super) poses: Vec<nalgebra::Isometry3<f64>>,
     pub(super) norm: super::data::Normalisation,
+    /// Per frame, ray camera -> real camera (virtual cameras); None: the ray camera is the real one.
+    pub(super) unview: Option<Vec<nalgebra::Matrix3<f64>>>,
 }
 
 /// Gradient of a ray's losses with respect to its origin and direction (normalised object frame).
@@ -169,7 +214,9 @@ pub struct RayGrad {
 
 /// Renders the ray at the distances already in `w.t` / `w.delta`, adds its losses and back-propagates
 /// them; with `ray_grad`, also accumulates the gradient with respect to the ray itself (the sample
-/// distances are held fixed, as the sampler's choices are).
+/// distances are held fixed, as the sampler's choices are). A match ray (with `matching`) carries the
+/// match loss only and returns its gradient with respect to the other frame's pose, as
+/// (omega, v per normalised unit), the layout of `Worker::pose_grad`.
 pub(super) fn render_samples(
     fields: &Fields,
     anneal: f32,
@@ -177,7 +224,8 @@ pub(super) fn render_samples(
     scales: &Scales,
     w: &mut Worker,
     mut ray_grad: Option<&mut RayGrad>,
-) {
+    matching: Option<(&MatchProjection, &super::data::Normalisation)>,
+) -> Option<[f64; 6]> {
     let target_opacity = if job.inside_mask { 1.0 } else { 0.0 };
     let k = w.t.len();
     // Buffers grow to the longest ray seen, then stay (no allocation in the steady state).
@@ -192,16 +240,57 @@ pub(super) fn render_samples(
         let x = job.origin + job.dir * w.t[i];
         let p = fields.eval(&x, &job.dir, &mut w.eval);
         std::mem::swap(&mut w.mlp_scratch[i], &mut w.eval.mlp);
-        w.neus.push(Sample { sdf: p.sdf, cos: job.dir.dot(&p.gradient), delta: w.delta[i], rgb: p.rgb });
+        w.neus.push(Sample { sdf: p.sdf, cos: job.dir.dot(&p.gradient), delta: w.delta[i], rgb: p.rgb, d_weight: 0.0 });
         w.points.push(p);
     }
     w.samples += k;
     let inv_s = fields.inv_s();
     let out = composite(&w.neus, inv_s, anneal, &mut w.states[..k]);
 
+    // Match loss (Eq. 4): sum_k w_k |project_b(x_k) - u_b|_1. Its gradient with respect to the weights
+    // goes through the compositing (d_weight); with respect to the sample positions and the other
+    // pose, directly (below).
+    let mut other_pose = [0.0f64; 6];
+    let mut d_points: Vec<Vector3<f64>> = Vec::new();
+    if let Some((proj, norm)) = matching {
+        let mut total = 0.0;
+        d_points.resize(k, Vector3::zeros());
+        let focal = f64::from(scales.focal);
+        for i in 0..k {
+            let x = (job.origin + job.dir * w.t[i]).cast::<f64>();
+            let x_scan = Vector3::from(norm.centre) + x * norm.scale;
+            let cam = proj.pose.rotation * x_scan + proj.pose.translation.vector;
+            let y = proj.unview * cam;
+            if y.z <= 1e-6 {
+                continue;
+            }
+            let r = [focal * (y.x / y.z - proj.target[0]), focal * (y.y / y.z - proj.target[1])];
+            let e = (r[0].abs() + r[1].abs()).min(MATCH_CAP_PX);
+            let weight = f64::from(w.states[i].weight);
+            total += weight * e;
+            w.neus[i].d_weight = (f64::from(scales.matching) * e) as f32;
+            if r[0].abs() + r[1].abs() >= MATCH_CAP_PX {
+                continue;
+            }
+            let c = f64::from(scales.matching) * weight * focal;
+            let d_y = Vector3::new(c * r[0].signum() / y.z, c * r[1].signum() / y.z, 0.0);
+            let d_y = Vector3::new(d_y.x, d_y.y, -(d_y.x * y.x + d_y.y * y.y) / y.z);
+            let d_cam = proj.unview.transpose() * d_y;
+            let om = cam.cross(&d_cam);
+            for a in 0..3 {
+                other_pose[a] += om[a];
+                other_pose[a + 3] += d_cam[a] * norm.scale;
+            }
+            d_points[i] = (proj.pose.rotation.inverse() * d_cam) * norm.scale;
+        }
+        w.match_px += total;
+        w.match_rays += 1;
+    }
+
     // Losses and their gradients with respect to the ray's colour and opacity.
     let mut d_rgb = [0.0; 3];
-    if job.inside_mask {
+    let plain = matching.is_none();
+    if job.inside_mask && plain {
         let mut l1 = 0.0;
         for c in 0..3 {
             let e = out.rgb[c] - job.rgb[c];
@@ -212,10 +301,10 @@ pub(super) fn render_samples(
     }
     let c = scales.mask_clamp;
     let o = out.opacity.clamp(c, 1.0 - c);
-    if !job.mask_unknown {
+    if !job.mask_unknown && plain {
         w.mask_bce += f64::from(bce(o, target_opacity));
     }
-    let d_opacity = if !job.mask_unknown && out.opacity > c && out.opacity < 1.0 - c {
+    let d_opacity = if plain && !job.mask_unknown && out.opacity > c && out.opacity < 1.0 - c {
         let weight = if job.inside_mask { 1.0 } else { scales.mask_negative };
         weight * scales.mask * (o - target_opacity) / (o * (1.0 - o))
     } else {
@@ -248,13 +337,19 @@ pub(super) fn render_samples(
             let d_x = g * w.grads[i].sdf
                 + fields.sdf.hessian(&p.sdf_cell, 0) * d_g
                 + values_spatial_grad(&fields.colour, &p.colour_cell, &w.d_input[..f]);
+            let d_x = if d_points.is_empty() { d_x } else { d_x + d_points[i].cast::<f32>() };
             rg.origin += d_x;
             // The direction also enters the cosine and the colour MLP's view input directly.
             let d_view = Vector3::new(w.d_input[f + 3], w.d_input[f + 4], w.d_input[f + 5]);
             rg.dir += d_x * w.t[i] + g * w.grads[i].cos + d_view;
         }
     }
+    matching.map(|_| other_pose)
 }
+
+/// Reprojection errors beyond this (pixels, L1) count as this much and pull no further: a wrong
+/// match, or a sample far from the surface, should not drag a pose across the image.
+const MATCH_CAP_PX: f64 = 40.0;
 
 pub(super) fn bce(opacity: f32, target: f32) -> f32 {
     let o = opacity.clamp(1e-4, 1.0 - 1e-4);
@@ -290,6 +385,7 @@ pub(super) mod tests {
             seed: 1,
             frame: 0,
             d_cam: Vector3::z(),
+            matched: None,
         };
         (fields, w, job)
     }
@@ -301,14 +397,98 @@ pub(super) mod tests {
         t: &[f32],
         grad: Option<&mut RayGrad>,
     ) -> f64 {
-        let scales = Scales { mask_clamp: 1e-4, mask_negative: 1.0, colour: 1.0, mask: 1.0, eikonal: 1.0 };
+        match_loss(fields, w, job, t, grad, None).0
+    }
+
+    /// The loss of one ray: colour + mask + Eikonal, or with `projection` the match loss + Eikonal;
+    /// also the gradient with respect to the other frame's pose for a match ray.
+    pub(in crate::train) fn match_loss(
+        fields: &Fields,
+        w: &mut Worker,
+        job: &RayJob,
+        t: &[f32],
+        grad: Option<&mut RayGrad>,
+        projection: Option<&MatchProjection>,
+    ) -> (f64, Option<[f64; 6]>) {
+        let scales = Scales {
+            mask_clamp: 1e-4,
+            mask_negative: 1.0,
+            colour: 1.0,
+            mask: 1.0,
+            eikonal: 1.0,
+            matching: 1.0,
+            focal: 100.0,
+        };
         w.reset();
         w.t.clear();
         w.t.extend_from_slice(t);
         w.delta.clear();
         w.delta.extend(t.windows(2).map(|p| p[1] - p[0]).chain(std::iter::once(0.02)));
-        render_samples(fields, 0.7, job, &scales, w, grad);
-        w.colour_l1 + w.mask_bce + w.eikonal
+        let norm = crate::train::data::Normalisation { centre: [0.01, -0.02, 0.03], scale: 0.5 };
+        let other = render_samples(fields, 0.7, job, &scales, w, grad, projection.map(|p| (p, &norm)));
+        (w.colour_l1 + w.mask_bce + w.eikonal + w.match_px, other)
+    }
+
+    /// The match loss's gradients (ray origin and direction, the other frame's pose) against central
+    /// differences.
+    #[test]
+    fn match_loss_gradient_matches_finite_differences() {
+        use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion};
+        let (fields, mut w, job) = setup();
+        let t: Vec<f32> = (0..40).map(|i| 1.8 + 1.4 * i as f32 / 40.0).collect();
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.05, 0.02, 1.3),
+            UnitQuaternion::from_euler_angles(0.05, 0.15, -0.1),
+        );
+        // A sheared virtual camera (the paper's), so the unview map is exercised too.
+        let unview = Matrix3::new(1.0, 0.0, 0.08, 0.0, 1.0, -0.05, 0.0, 0.0, 1.0);
+        // Off to one side of every sample's projection: no sign change of the L1 along the ray.
+        let target = [0.0, -0.12];
+        let proj = |pose: Isometry3<f64>| MatchProjection { pose, unview, target };
+        let mut grad = RayGrad::default();
+        let (base, other) = match_loss(&fields, &mut w, &job, &t, Some(&mut grad), Some(&proj(pose)));
+        let other = other.expect("a match ray returns the other pose's gradient");
+        assert!(w.match_px > 0.5, "the test needs a non-trivial error: {}", w.match_px);
+        let h = 1e-4_f32;
+        let close = |forward: f64, backward: f64, a: f64, what: &str| {
+            let tol = 0.03 * a.abs() + 5e-3;
+            assert!(
+                (forward - a).abs() < tol || (backward - a).abs() < tol,
+                "{what}: differences {forward} / {backward} vs analytic {a}"
+            );
+        };
+        for axis in 0..3 {
+            for (which, analytic) in [("origin", grad.origin[axis]), ("dir", grad.dir[axis])] {
+                let shifted = |s: f32| {
+                    let mut j = job;
+                    if which == "origin" {
+                        j.origin[axis] += s
+                    } else {
+                        j.dir[axis] += s
+                    }
+                    j
+                };
+                let mut l = |s: f32| match_loss(&fields, &mut w, &shifted(s), &t, None, Some(&proj(pose))).0;
+                let (forward, backward) = ((l(h) - base) / f64::from(h), (base - l(-h)) / f64::from(h));
+                close(forward, backward, f64::from(analytic), &format!("{which}[{axis}]"));
+            }
+        }
+        // The other pose, perturbed as exp(xi) T (xi's translation per normalised unit: scale 0.5).
+        let hp = 1e-5;
+        for k in 0..6 {
+            let moved = |s: f64| {
+                let mut d = crate::train::pose::PoseDelta::default();
+                if k < 3 {
+                    d.omega[k] = s
+                } else {
+                    d.v[k - 3] = s * 0.5
+                }
+                d.apply(&pose)
+            };
+            let mut l = |s: f64| match_loss(&fields, &mut w, &job, &t, None, Some(&proj(moved(s)))).0;
+            let (forward, backward) = ((l(hp) - base) / hp, (base - l(-hp)) / hp);
+            close(forward, backward, other[k], &format!("pose[{k}]"));
+        }
     }
 
     /// The ray gradient (what pose optimisation consumes) against central differences.

@@ -5,13 +5,15 @@
 use super::adam::{Adam, Schedule};
 use super::data::Normalisation;
 use super::data::{RayFrame, TrainData};
+use super::mlp_poses::MlpPoses;
 use super::pose::PoseDelta;
+use super::ray::MatchTarget;
 use super::ray::{PoseContext, RayJob, Scales, StepContext, Worker, render_and_backprop};
 use crate::field::fields::{FieldConfig, Fields};
 use crate::field::grid::GridGrad;
 use crate::render::occupancy::Occupancy;
 use crate::render::sampler::SamplerConfig;
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -48,6 +50,19 @@ pub struct TrainConfig {
     pub background_rays: f32,
     pub occupancy_every: usize,
     pub seed: u64,
+    /// Match loss (Eq. 4) weight and match rays per step, when matches are given.
+    #[serde(default = "default_weight_match")]
+    pub weight_match: f32,
+    #[serde(default = "default_match_rays")]
+    pub match_rays: usize,
+}
+
+fn default_weight_match() -> f32 {
+    0.01
+}
+
+fn default_match_rays() -> usize {
+    256
 }
 
 impl Default for TrainConfig {
@@ -76,6 +91,8 @@ impl Default for TrainConfig {
             background_rays: 0.1,
             occupancy_every: 16,
             seed: 0,
+            weight_match: default_weight_match(),
+            match_rays: default_match_rays(),
         }
     }
 }
@@ -88,6 +105,8 @@ pub struct StepStats {
     pub colour_l1: f32,
     pub mask_bce: f32,
     pub eikonal: f32,
+    /// Mean weighted reprojection error of the match rays, pixels (0 without matches).
+    pub match_px: f32,
     pub inv_s: f32,
     pub rays: usize,
     pub samples: usize,
@@ -115,8 +134,48 @@ pub struct Trainer {
     pub step: usize,
     /// Multiplies every learning rate; lowered after a divergence.
     pub lr_scale: f32,
-    /// Per-frame pose corrections, when poses are optimised with the fields.
-    poses: Option<PoseRefinement>,
+    poses: PoseModel,
+    /// Per frame, raw camera ray direction -> ray-camera direction (virtual cameras); None: real.
+    views: Option<Vec<nalgebra::Matrix3<f64>>>,
+    /// Which frames rays come from; None: all usable frames alike.
+    pool: Option<RayPool>,
+    matches: Arc<Vec<PairRays>>,
+}
+
+/// Where poses come from.
+#[derive(Debug, Clone)]
+enum PoseModel {
+    Fixed,
+    /// Per-frame 6-DoF corrections of initial poses (known-pose refinement, the real-camera phase).
+    Corrections(PoseRefinement),
+    /// The Pose MLP (progressive training).
+    Mlp(Box<MlpPoses>),
+}
+
+/// Progressive training's ray split: a fraction of the rays from the newest frames, the rest from the
+/// frames trained before.
+#[derive(Debug, Clone)]
+pub struct RayPool {
+    pub newest: Vec<usize>,
+    pub earlier: Vec<usize>,
+    pub newest_fraction: f32,
+}
+
+/// The matches of one frame pair as rays: raw-camera unit directions through both ends, and the ends
+/// on the normalised image plane.
+#[derive(Debug, Clone)]
+pub struct PairRays {
+    pub a: usize,
+    pub b: usize,
+    pub points: Vec<MatchEnds>,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct MatchEnds {
+    pub dir_a: Vector3<f32>,
+    pub dir_b: Vector3<f32>,
+    pub norm_a: [f64; 2],
+    pub norm_b: [f64; 2],
 }
 
 /// Poses as parameters: corrections exp(xi) T0 of initial poses; frame 0 is held fixed (it sets the
@@ -170,7 +229,10 @@ impl Trainer {
             frames,
             step: 0,
             lr_scale: 1.0,
-            poses: None,
+            poses: PoseModel::Fixed,
+            views: None,
+            pool: None,
+            matches: Arc::new(Vec::new()),
             config,
         };
         t.rebuild_workers();
@@ -179,7 +241,7 @@ impl Trainer {
 
     fn rebuild_workers(&mut self) {
         let n = rayon::current_num_threads().max(1);
-        let frames = self.poses.as_ref().map_or(0, |p| p.initial.len());
+        let frames = self.frames.len();
         self.workers = (0..n)
             .map(|_| {
                 let mut w = Worker::new(&self.fields, self.config.samples_per_ray);
@@ -211,20 +273,34 @@ impl Trainer {
         if self.step.is_multiple_of(self.config.occupancy_every.max(1)) {
             self.occupancy = Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band());
         }
-        // Poses being optimised: rays come from the current corrected poses.
-        let pose_ctx = self.poses.as_ref().map(|p| PoseContext { poses: p.current(), norm: p.norm });
+        // Poses being optimised: rays come from the current poses.
+        let pose_ctx = self.current_poses_and_norm().map(|(poses, norm)| PoseContext {
+            poses,
+            norm,
+            unview: self
+                .views
+                .as_ref()
+                .map(|v| v.iter().map(|m| m.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity)).collect()),
+        });
         if let Some(ctx) = &pose_ctx {
             self.frames = ctx.poses.iter().map(|p| RayFrame::new(p, &ctx.norm)).collect();
         }
-        let jobs = self.draw_rays();
+        let mut jobs = self.draw_rays();
         let inside = jobs.iter().filter(|j| j.inside_mask).count().max(1);
         let n = jobs.len().max(1);
+        if pose_ctx.is_some() {
+            jobs.extend(self.draw_match_rays());
+        }
+        let match_rays = (jobs.len() - n).max(1);
+        let k = self.data.camera.intrinsics;
         let scales = Scales {
             mask_clamp: self.config.mask_clamp.clamp(1e-6, 0.45),
             mask_negative: self.config.mask_negative_weight.max(0.0),
             colour: 1.0 / inside as f32,
             mask: self.config.weight_mask / n as f32,
-            eikonal: self.config.weight_eikonal / (n * 2 * self.config.samples_per_ray) as f32,
+            eikonal: self.config.weight_eikonal / (jobs.len() * 2 * self.config.samples_per_ray) as f32,
+            matching: self.config.weight_match / match_rays as f32,
+            focal: (0.5 * (k.fx + k.fy)) as f32,
         };
         let sampler = SamplerConfig {
             step: self.fields.sdf.cell_size() * 0.5,
@@ -247,7 +323,7 @@ impl Trainer {
         for w in &mut self.workers[used..] {
             w.reset();
         }
-        let stats = self.apply_gradients(inside, n);
+        let stats = self.apply_gradients(inside, n, match_rays);
         self.step += 1;
         stats
     }
@@ -267,16 +343,78 @@ impl Trainer {
     /// rate `lr` (radians and normalised units per step).
     pub fn optimise_poses(&mut self, initial: Vec<Isometry3<f64>>, norm: Normalisation, lr: f32, start_step: usize) {
         let n = initial.len();
-        self.poses =
-            Some(PoseRefinement { initial, norm, params: vec![0.0; 6 * n], adam: Adam::new(6 * n), lr, start_step });
+        self.poses = PoseModel::Corrections(PoseRefinement {
+            initial,
+            norm,
+            params: vec![0.0; 6 * n],
+            adam: Adam::new(6 * n),
+            lr,
+            start_step,
+        });
         for w in &mut self.workers {
             w.pose_grad = vec![[0.0; 6]; n];
         }
     }
 
-    /// The current object-to-camera poses, when they are optimised.
+    /// Takes poses from the Pose MLP (normalised object frame -> ray camera), with `views` mapping raw
+    /// camera directions into each frame's ray camera (virtual cameras) when given.
+    pub fn use_pose_mlp(&mut self, poses: MlpPoses, views: Option<Vec<nalgebra::Matrix3<f64>>>) {
+        let n = poses.frames();
+        self.poses = PoseModel::Mlp(Box::new(poses));
+        self.views = views;
+        for w in &mut self.workers {
+            w.pose_grad = vec![[0.0; 6]; n];
+        }
+    }
+
+    pub fn pose_mlp(&self) -> Option<&MlpPoses> {
+        match &self.poses {
+            PoseModel::Mlp(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    pub fn pose_mlp_mut(&mut self) -> Option<&mut MlpPoses> {
+        match &mut self.poses {
+            PoseModel::Mlp(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    /// Restricts (or, with None, frees) the frames rays are drawn from.
+    pub fn set_pool(&mut self, pool: Option<RayPool>) {
+        self.pool = pool;
+    }
+
+    /// Matches to draw match-loss rays from (only between frames the pool allows).
+    pub fn set_matches(&mut self, matches: Arc<Vec<PairRays>>) {
+        self.matches = matches;
+    }
+
+    /// Re-initialises the shape and colour networks (the method's shape reset); poses are kept.
+    pub fn reset_fields(&mut self) {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed ^ (self.step as u64).wrapping_mul(0x2545_f491));
+        self.restore(Fields::new(&self.config.fields, &mut rng));
+    }
+
+    /// The current object-to-camera poses, when they are optimised (ray cameras for the Pose MLP).
     pub fn current_poses(&self) -> Option<Vec<Isometry3<f64>>> {
-        self.poses.as_ref().map(PoseRefinement::current)
+        self.current_poses_and_norm().map(|(p, _)| p)
+    }
+
+    fn current_poses_and_norm(&self) -> Option<(Vec<Isometry3<f64>>, Normalisation)> {
+        match &self.poses {
+            PoseModel::Fixed => None,
+            PoseModel::Corrections(p) => Some((p.current(), p.norm)),
+            PoseModel::Mlp(p) => Some((p.poses(), Normalisation { centre: [0.0; 3], scale: 1.0 })),
+        }
+    }
+
+    fn ray_camera_dir(&self, frame: usize, raw: &Vector3<f32>) -> Vector3<f32> {
+        match &self.views {
+            Some(v) => (v[frame] * raw.cast::<f64>()).normalize().cast::<f32>(),
+            None => *raw,
+        }
     }
 
     /// The optimiser's whole state, for a checkpoint.
@@ -318,7 +456,16 @@ impl Trainer {
         let (w, h) = (data.camera.intrinsics.width as usize, data.camera.intrinsics.height as usize);
         (0..self.config.rays_per_step)
             .map(|_| {
-                let f = data.usable[rng.random_range(0..data.usable.len())];
+                let f = match &self.pool {
+                    Some(pool) if !pool.newest.is_empty() => {
+                        if pool.earlier.is_empty() || rng.random::<f32>() < pool.newest_fraction {
+                            pool.newest[rng.random_range(0..pool.newest.len())]
+                        } else {
+                            pool.earlier[rng.random_range(0..pool.earlier.len())]
+                        }
+                    }
+                    _ => data.usable[rng.random_range(0..data.usable.len())],
+                };
                 let frame = &data.frames[f];
                 let pixel = if rng.random::<f32>() < self.config.background_rays || frame.near_pixels.is_empty() {
                     rng.random_range(0..w * h)
@@ -327,21 +474,67 @@ impl Trainer {
                 };
                 let rf = &self.frames[f];
                 let rgb = frame.rgb[pixel].map(|c| f32::from(c) / 255.0);
+                let d_cam = self.ray_camera_dir(f, &data.directions[pixel]);
                 RayJob {
                     origin: rf.origin,
-                    dir: rf.camera_to_object * data.directions[pixel],
+                    dir: rf.camera_to_object * d_cam,
                     rgb,
                     inside_mask: frame.mask[pixel],
                     mask_unknown: frame.uncertain[pixel],
                     seed: rng.random(),
                     frame: f as u32,
-                    d_cam: data.directions[pixel],
+                    d_cam,
+                    matched: None,
                 }
             })
             .collect()
     }
 
-    fn apply_gradients(&mut self, inside: usize, rays: usize) -> StepStats {
+    /// Match-loss rays: from pairs whose frames the pool allows, favouring pairs with a newest frame
+    /// as the ray split does; each match gives a ray from either end.
+    fn draw_match_rays(&self) -> Vec<RayJob> {
+        if self.config.weight_match <= 0.0 || self.matches.is_empty() || self.config.match_rays == 0 {
+            return Vec::new();
+        }
+        let allowed = |f: usize| self.pool.as_ref().is_none_or(|p| p.newest.contains(&f) || p.earlier.contains(&f));
+        let newest = |f: usize| self.pool.as_ref().is_some_and(|p| p.newest.contains(&f));
+        let pairs: Vec<&PairRays> =
+            self.matches.iter().filter(|p| allowed(p.a) && allowed(p.b) && !p.points.is_empty()).collect();
+        if pairs.is_empty() {
+            return Vec::new();
+        }
+        let fresh: Vec<&PairRays> = pairs.iter().copied().filter(|p| newest(p.a) || newest(p.b)).collect();
+        let fraction = self.pool.as_ref().map_or(0.0, |p| p.newest_fraction);
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.config.seed ^ (self.step as u64 + 7).wrapping_mul(0x51_7cc1_b727_220a));
+        (0..self.config.match_rays)
+            .map(|_| {
+                let set = if !fresh.is_empty() && rng.random::<f32>() < fraction { &fresh } else { &pairs };
+                let pair = set[rng.random_range(0..set.len())];
+                let m = pair.points[rng.random_range(0..pair.points.len())];
+                let (from, to, dir, target) = if rng.random::<bool>() {
+                    (pair.a, pair.b, m.dir_a, m.norm_b)
+                } else {
+                    (pair.b, pair.a, m.dir_b, m.norm_a)
+                };
+                let rf = &self.frames[from];
+                let d_cam = self.ray_camera_dir(from, &dir);
+                RayJob {
+                    origin: rf.origin,
+                    dir: rf.camera_to_object * d_cam,
+                    rgb: [0.0; 3],
+                    inside_mask: true,
+                    mask_unknown: true,
+                    seed: rng.random(),
+                    frame: from as u32,
+                    d_cam,
+                    matched: Some(MatchTarget { frame: to as u32, point: target }),
+                }
+            })
+            .collect()
+    }
+
+    fn apply_gradients(&mut self, inside: usize, rays: usize, match_rays: usize) -> StepStats {
         let f = self.schedule().factor(self.step) * self.lr_scale;
         let (first, rest) = self.workers.split_at_mut(1);
         let smooth = self.config.weight_smooth;
@@ -356,6 +549,8 @@ impl Trainer {
             master.colour_l1 += w.colour_l1;
             master.mask_bce += w.mask_bce;
             master.eikonal += w.eikonal;
+            master.match_px += w.match_px;
+            master.match_rays += w.match_rays;
             master.samples += w.samples;
             for (a, b) in master.pose_grad.iter_mut().zip(&w.pose_grad) {
                 for k in 0..6 {
@@ -390,11 +585,17 @@ impl Trainer {
         let mut variance = [self.fields.variance];
         self.adam_variance.update(&mut variance, &[master.d_variance], c.lr_variance * f);
         self.fields.variance = variance[0];
-        if let Some(p) = self.poses.as_mut().filter(|p| self.step >= p.start_step) {
-            let mut grad: Vec<f32> = master.pose_grad.iter().flat_map(|g| g.map(|v| v as f32)).collect();
-            grad[..6].iter_mut().for_each(|g| *g = 0.0); // frame 0 is held fixed
-            p.adam.update(&mut p.params, &grad, p.lr * f);
+        match &mut self.poses {
+            PoseModel::Corrections(p) if self.step >= p.start_step => {
+                let mut grad: Vec<f32> = master.pose_grad.iter().flat_map(|g| g.map(|v| v as f32)).collect();
+                grad[..6].iter_mut().for_each(|g| *g = 0.0); // frame 0 is held fixed
+                p.adam.update(&mut p.params, &grad, p.lr * f);
+            }
+            PoseModel::Mlp(p) => p.apply_gradients(&master.pose_grad, self.lr_scale),
+            _ => {}
         }
+        let match_px = if master.match_rays > 0 { (master.match_px / master.match_rays as f64) as f32 } else { 0.0 };
+        let _ = match_rays;
         let colour_l1 = (master.colour_l1 / inside as f64) as f32;
         let mask_bce = (master.mask_bce / rays as f64) as f32;
         let eikonal = (master.eikonal / master.samples.max(1) as f64) as f32;
@@ -404,6 +605,7 @@ impl Trainer {
             colour_l1,
             mask_bce,
             eikonal,
+            match_px,
             inv_s: self.fields.inv_s(),
             rays,
             samples: master.samples,
