@@ -33,6 +33,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         steps: None,
         log_every: 0,
         config: None,
+        method: Default::default(),
     })?;
     eval::run(&eval::Args { scan, result: args.out.clone(), samples: 100_000 })
 }

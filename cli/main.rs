@@ -5,6 +5,7 @@ mod demo;
 mod eval;
 mod masks;
 mod matches;
+mod pose_free;
 mod reconstruct;
 mod synth;
 

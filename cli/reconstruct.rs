@@ -1,6 +1,7 @@
 //! `fmov reconstruct SCAN --out OUT --poses gt`
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
+use fmov_core::pose_free::PoseFreeConfig;
 use fmov_core::reconstruct::{Preset, Progress, reconstruct_known_poses};
 use fmov_core::scan::{Scan, write_poses};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -28,9 +29,12 @@ pub struct Args {
     /// Output folder: mesh.ply, mesh.obj, poses.json, report.json.
     #[arg(long)]
     pub(crate) out: PathBuf,
-    /// Where the poses come from. Pose-free reconstruction (the default once it lands) is not built yet.
+    /// Where the poses come from: without it, pose-free reconstruction (the method); `gt` holds the
+    /// scan's ground-truth poses fixed (the known-pose upper bound).
     #[arg(long, value_enum)]
     pub(crate) poses: Option<PoseSource>,
+    #[command(flatten)]
+    pub(crate) method: crate::pose_free::MethodArgs,
     #[arg(long, value_enum, default_value = "default")]
     pub(crate) preset: PresetArg,
     /// Worker threads (default: all cores).
@@ -49,13 +53,13 @@ pub struct Args {
 
 pub fn run(args: &Args) -> Result<ExitCode> {
     let start = Instant::now();
-    if args.poses.is_none() {
-        bail!("pose-free reconstruction is not available yet; run with --poses gt on a scan with ground truth");
-    }
     if let Some(n) = args.threads {
         rayon::ThreadPoolBuilder::new().num_threads(n.max(1)).build_global().context("setting the thread count")?;
     }
     let scan = Scan::open(&args.scan)?;
+    if args.poses.is_none() {
+        return run_pose_free(args, &scan, start);
+    }
     let preset = match args.preset {
         PresetArg::Fast => Preset::Fast,
         PresetArg::Default => Preset::Default,
@@ -153,4 +157,120 @@ fn merge(base: &mut serde_json::Value, overrides: serde_json::Value) {
         }
         (slot, v) => *slot = v,
     }
+}
+
+/// The pose-free method: progress per phase, outputs, and a diagnosis of frames that lost track.
+fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
+    let mut config = args.method.apply(pose_free_preset(args.preset));
+    if let Some(path) = &args.config {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let overrides: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let mut merged = serde_json::to_value(&config)?;
+        merge(&mut merged, overrides);
+        config = serde_json::from_value(merged)
+            .with_context(|| format!("{}: not valid pose-free settings", path.display()))?;
+    }
+    if let Some(steps) = args.steps {
+        config.steps_per_group = steps.max(1);
+    }
+    let cancel = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = cancel.clone();
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} {msg:24} [{elapsed}] {prefix}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+    );
+    let mut on_progress = |p: Progress| match p {
+        Progress::Phase(name) => {
+            bar.suspend(|| eprintln!("== {name}"));
+            bar.set_message(name);
+        }
+        Progress::Step(s) => {
+            bar.tick();
+            if args.log_every > 0 && s.step % args.log_every == 0 {
+                bar.suspend(|| {
+                    eprintln!(
+                        "step {:5}  rgb {:.4}  mask {:.4}  eik {:.4}  match {:.2} px  inv_s {:.1}",
+                        s.step, s.colour_l1, s.mask_bce, s.eikonal, s.match_px, s.inv_s
+                    )
+                });
+            }
+            if s.step % 20 == 0 {
+                bar.set_prefix(format!("step {} rgb {:.4} match {:.1} px", s.step, s.colour_l1, s.match_px));
+            }
+        }
+        Progress::Warning(w) => bar.suspend(|| eprintln!("{w}")),
+    };
+    let result = crate::pose_free::run_and_write(scan, &config, &args.out, &mut on_progress, &cancel)?;
+    bar.finish_and_clear();
+    let wall_s = start.elapsed().as_secs_f64();
+    let lost = result.lost_frames();
+    let report = serde_json::json!({
+        "preset": format!("{:?}", args.preset).to_lowercase(),
+        "poses": "pose-free",
+        "settings": config,
+        "threads": rayon::current_num_threads(),
+        "wall_s": wall_s,
+        "phases": result.phases,
+        "final": result.last,
+        "samples_per_second": result.samples_per_second,
+        "skipped_frames": result.skipped_frames,
+        "resets_after_frames": result.resets,
+        "matches_used": result.matches_used,
+        "lost_frames": lost,
+        "frames": result.frames,
+        "mesh": {"vertices": result.mesh.positions.len(), "triangles": result.mesh.triangles.len()},
+    });
+    std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+    let phases: Vec<String> = result.phases.iter().map(|p| format!("{} {:.0} s", p.phase, p.wall_s)).collect();
+    println!(
+        "reconstructed {} without poses in {wall_s:.1} s ({}): {} triangles; wrote {}",
+        args.scan.display(),
+        phases.join(", "),
+        result.mesh.triangles.len(),
+        args.out.display()
+    );
+    let estimated = result.frames.iter().filter(|f| f.silhouette_iou.is_some()).count().max(1);
+    if !lost.is_empty() {
+        eprintln!(
+            "{} of {} frames lost track (their silhouette under the estimated pose does not match the mask): {}",
+            lost.len(),
+            estimated,
+            ranges(&lost)
+        );
+        if lost.len() * 5 > estimated {
+            eprintln!(
+                "the reconstruction failed: too many frames lost track. Usual causes: too little texture for the matches, masks that miss the object, or motion too fast between frames; see report.json's \"frames\""
+            );
+            return Ok(ExitCode::from(3));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The pose-free settings of a preset.
+pub fn pose_free_preset(preset: PresetArg) -> PoseFreeConfig {
+    let base = PoseFreeConfig::default();
+    match preset {
+        PresetArg::Fast => PoseFreeConfig { steps_per_group: 25, first_steps: 200, ..base },
+        PresetArg::Default => base,
+        PresetArg::Quality => PoseFreeConfig { steps_per_group: 80, ..base },
+    }
+}
+
+/// "3-7, 12, 40-41" for sorted frame indices.
+fn ranges(frames: &[usize]) -> String {
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < frames.len() {
+        let mut j = i;
+        while j + 1 < frames.len() && frames[j + 1] == frames[j] + 1 {
+            j += 1;
+        }
+        parts.push(if i == j { frames[i].to_string() } else { format!("{}-{}", frames[i], frames[j]) });
+        i = j + 1;
+    }
+    parts.join(", ")
 }

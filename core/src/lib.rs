@@ -11,6 +11,7 @@ pub mod masks;
 pub mod matching;
 pub mod mesh;
 pub mod pnp;
+pub mod pose_free;
 pub mod pose_mlp;
 pub mod reconstruct;
 pub mod render;

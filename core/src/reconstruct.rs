@@ -24,6 +24,10 @@ pub enum ReconstructError {
         "training diverged at step {step} (non-finite values) and did not recover after rolling back three times; lower the learning rates with --config (e.g. {{\"lr_sdf\": 1e-3}})"
     )]
     Diverged { step: usize },
+    #[error(
+        "training diverged at step {step} while adding frame {frame} (non-finite values) and did not recover after rolling back three times; check that frame's mask, or lower the learning rates with --config"
+    )]
+    DivergedAt { step: usize, frame: usize },
     #[error("cancelled at step {step}; the state is checkpointed: run the same command again to resume")]
     Cancelled { step: usize },
     #[error("the optimisation produced no surface (the SDF has no zero crossing); check the masks")]
@@ -219,7 +223,7 @@ pub fn reconstruct_known_poses(
 }
 
 /// Zero level set, floaters removed, coloured by the colour field seen along the normal, in metric units.
-fn extract_coloured_mesh(trainer: &Trainer, norm: &Normalisation) -> Result<TriMesh, ReconstructError> {
+pub(crate) fn extract_coloured_mesh(trainer: &Trainer, norm: &Normalisation) -> Result<TriMesh, ReconstructError> {
     let fields = &trainer.fields;
     let raw = extract_surface(&fields.sdf);
     let mut mesh = remove_floaters(&raw, 0.05);

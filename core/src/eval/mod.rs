@@ -63,6 +63,8 @@ pub struct MeshMetrics {
     /// Scale of the final similarity (predicted units -> metres).
     pub icp_scale: f64,
     pub icp_iterations: usize,
+    /// One-way ICP changed the initial scale by more than 1.5x: the symmetric variant was used.
+    pub icp_symmetric: bool,
 }
 
 /// Everything `fmov eval` reports; `metrics.json` holds it (absent figures are `null`).
@@ -108,7 +110,14 @@ pub fn evaluate(
                 notes.push("mesh alignment initialised from centroids and sizes, not from the trajectory".into());
                 centroid_alignment(pred, gt)
             });
-            Some(mesh_metrics(pred, gt, init, options))
+            let m = mesh_metrics(pred, gt, init, options);
+            if m.icp_symmetric {
+                notes.push(
+                    "one-way scale-aware ICP collapsed the scale; the symmetric variant (pairs both ways) was used"
+                        .into(),
+                );
+            }
+            Some(m)
         }
         (None, _) => {
             notes.push("no predicted mesh: surface metrics not computed".into());
@@ -142,7 +151,22 @@ pub fn mesh_metrics(pred: &TriMesh, gt: &TriMesh, init: Similarity3<f64>, option
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(options.seed);
     let gt_index = SurfaceIndex::new(gt);
     let icp_source = pred.sample_surface(options.icp_samples, &mut rng);
-    let icp = scale_aware_icp(&icp_source, &gt_index, init, options.icp_iterations);
+    let mut icp = scale_aware_icp(&icp_source, &gt_index, init, options.icp_iterations);
+    // One-way ICP collapsed or blew up the scale: redo it with pairs both ways.
+    let ratio = icp.transform.scaling() / init.scaling();
+    let symmetric = !(0.67..=1.5).contains(&ratio);
+    if symmetric {
+        let gt_points = gt.sample_surface(options.icp_samples, &mut rng);
+        let pred_index = SurfaceIndex::new(pred);
+        icp = icp::symmetric_scale_aware_icp(
+            &icp_source,
+            &pred_index,
+            &gt_points,
+            &gt_index,
+            init,
+            options.icp_iterations,
+        );
+    }
     let aligned = pred.transformed(|p| icp.transform.transform_point(p));
     let pred_samples = aligned.sample_surface(options.samples, &mut rng);
     let gt_samples = gt.sample_surface(options.samples, &mut rng);
@@ -158,6 +182,7 @@ pub fn mesh_metrics(pred: &TriMesh, gt: &TriMesh, init: Similarity3<f64>, option
         chamfer_mm: 0.5 * (mean(&d_pg) + mean(&d_gp)) * 1000.0,
         icp_scale: icp.transform.scaling(),
         icp_iterations: icp.iterations,
+        icp_symmetric: symmetric,
     }
 }
 

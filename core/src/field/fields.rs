@@ -17,11 +17,26 @@ pub struct FieldConfig {
     pub colour_hidden: usize,
     /// Radius of the initial sphere.
     pub init_radius: f32,
+    /// Colour may depend on the viewing direction. Off while poses are unknown: a view-dependent
+    /// colour can imitate a small turn of the object, which then goes unestimated.
+    #[serde(default = "yes")]
+    pub view_dependent: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl Default for FieldConfig {
     fn default() -> Self {
-        Self { sdf_res: 64, colour_res: 64, colour_features: 8, colour_hidden: 32, init_radius: 0.5 }
+        Self {
+            sdf_res: 64,
+            colour_res: 64,
+            colour_features: 8,
+            colour_hidden: 32,
+            init_radius: 0.5,
+            view_dependent: true,
+        }
     }
 }
 
@@ -32,6 +47,8 @@ pub struct Fields {
     pub mlp: Mlp,
     /// NeuS sharpness: inv_s = exp(10 * variance).
     pub variance: f32,
+    #[serde(default = "yes")]
+    pub view_dependent: bool,
 }
 
 /// Input width of the colour MLP: features, normal, view direction.
@@ -46,7 +63,7 @@ impl Fields {
         let sdf = Grid::new(config.sdf_res, 1, |p| vec![(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - r]);
         let colour = Grid::new(config.colour_res, config.colour_features, |_| vec![0.0; config.colour_features]);
         let mlp = Mlp::new(&[colour_input_size(config.colour_features), config.colour_hidden, 3], 0.0, rng);
-        Self { sdf, colour, mlp, variance: 0.3 }
+        Self { sdf, colour, mlp, variance: 0.3, view_dependent: config.view_dependent }
     }
 
     pub fn inv_s(&self) -> f32 {
@@ -110,6 +127,7 @@ impl Fields {
         self.colour.values(&colour_cell, &mut scratch.input[..f]);
         let n = gradient / gradient.norm().max(1e-6);
         scratch.input[f..f + 3].copy_from_slice(n.as_slice());
+        let view = if self.view_dependent { *view } else { Vector3::zeros() };
         scratch.input[f + 3..f + 6].copy_from_slice(view.as_slice());
         let out = self.mlp.forward(&scratch.input, &mut scratch.mlp);
         PointEval { sdf_cell, colour_cell, sdf, gradient, rgb: [out[0], out[1], out[2]] }

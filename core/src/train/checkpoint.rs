@@ -132,12 +132,13 @@ pub fn load(path: &Path) -> Result<TrainerState, CheckpointError> {
     let cells = h.occupancy_cells;
     let mut bits = vec![0u8; cells * cells * cells];
     r.read_exact(&mut bits).map_err(|e| invalid(format!("truncated: {e}")))?;
+    let view_dependent = h.config.fields.view_dependent;
     Ok(TrainerState {
         step: h.step,
         lr_scale: h.lr_scale,
         config: h.config,
         fingerprint: h.fingerprint,
-        fields: Fields { sdf, colour, mlp, variance: h.variance },
+        fields: Fields { sdf, colour, mlp, variance: h.variance, view_dependent },
         adam,
         occupancy_cells: cells,
         occupancy: bits.into_iter().map(|b| b != 0).collect(),

@@ -340,7 +340,11 @@ pub(super) fn render_samples(
             let d_x = if d_points.is_empty() { d_x } else { d_x + d_points[i].cast::<f32>() };
             rg.origin += d_x;
             // The direction also enters the cosine and the colour MLP's view input directly.
-            let d_view = Vector3::new(w.d_input[f + 3], w.d_input[f + 4], w.d_input[f + 5]);
+            let d_view = if fields.view_dependent {
+                Vector3::new(w.d_input[f + 3], w.d_input[f + 4], w.d_input[f + 5])
+            } else {
+                Vector3::zeros()
+            };
             rg.dir += d_x * w.t[i] + g * w.grads[i].cos + d_view;
         }
     }

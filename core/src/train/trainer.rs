@@ -140,6 +140,11 @@ pub struct Trainer {
     /// Which frames rays come from; None: all usable frames alike.
     pool: Option<RayPool>,
     matches: Arc<Vec<PairRays>>,
+    /// Progressive training restarts the learning-rate schedule for each group of frames: (first
+    /// step, schedule); None: the run's schedule over `config.steps`.
+    pub phase_schedule: Option<(usize, Schedule)>,
+    /// Steps over which NeuS's cosine is annealed, when not a fraction of `config.steps`.
+    pub anneal_steps: Option<usize>,
 }
 
 /// Where poses come from.
@@ -233,6 +238,8 @@ impl Trainer {
             views: None,
             pool: None,
             matches: Arc::new(Vec::new()),
+            phase_schedule: None,
+            anneal_steps: None,
             config,
         };
         t.rebuild_workers();
@@ -307,7 +314,9 @@ impl Trainer {
             samples: self.config.samples_per_ray,
             coarse_inv_s: self.fields.inv_s().max(32.0),
         };
-        let anneal = (self.step as f32 / (self.config.anneal_fraction * self.config.steps as f32).max(1.0)).min(1.0);
+        let anneal_steps =
+            self.anneal_steps.map_or(self.config.anneal_fraction * self.config.steps as f32, |n| n as f32);
+        let anneal = (self.step as f32 / anneal_steps.max(1.0)).min(1.0);
         let chunk = jobs.len().div_ceil(self.workers.len());
         let (fields, occupancy) = (&self.fields, &self.occupancy);
         let ctx =
@@ -535,7 +544,10 @@ impl Trainer {
     }
 
     fn apply_gradients(&mut self, inside: usize, rays: usize, match_rays: usize) -> StepStats {
-        let f = self.schedule().factor(self.step) * self.lr_scale;
+        let f = match self.phase_schedule {
+            Some((origin, s)) => s.factor(self.step.saturating_sub(origin)),
+            None => self.schedule().factor(self.step),
+        } * self.lr_scale;
         let (first, rest) = self.workers.split_at_mut(1);
         let smooth = self.config.weight_smooth;
         let master = &mut first[0];
@@ -591,7 +603,7 @@ impl Trainer {
                 grad[..6].iter_mut().for_each(|g| *g = 0.0); // frame 0 is held fixed
                 p.adam.update(&mut p.params, &grad, p.lr * f);
             }
-            PoseModel::Mlp(p) => p.apply_gradients(&master.pose_grad, self.lr_scale),
+            PoseModel::Mlp(p) => p.apply_gradients(&master.pose_grad, f),
             _ => {}
         }
         let match_px = if master.match_rays > 0 { (master.match_px / master.match_rays as f64) as f32 } else { 0.0 };

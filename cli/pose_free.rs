@@ -1,0 +1,121 @@
+//! `fmov reconstruct SCAN --out OUT` without `--poses`: the pose-free method, with the paper's
+//! ablation switches.
+
+use anyhow::{Context, Result};
+use fmov_core::matching::builtin::BuiltinMatcher;
+use fmov_core::matching::{MATCHES_FILE, MatchConfig, MatchSet, match_scan};
+use fmov_core::pose_free::cameras::CameraModel;
+use fmov_core::pose_free::{PoseFreeConfig, PoseFreeResult, reconstruct_pose_free};
+use fmov_core::reconstruct::Progress;
+use fmov_core::scan::{Scan, write_poses};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+/// The method's switches (the paper's ablations).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct MethodArgs {
+    /// Poses in the real camera only (6 DoF), no virtual camera (the "RC" ablation).
+    #[arg(long)]
+    pub(crate) no_virtual_camera: bool,
+    /// The physically exact virtual camera (turned to look at the mask centre) instead of the paper's crop.
+    #[arg(long)]
+    pub(crate) exact_virtual_camera: bool,
+    /// Skip the global refinement in the real camera (the "VC only" ablation).
+    #[arg(long)]
+    pub(crate) no_refine: bool,
+    /// Train without the match loss.
+    #[arg(long)]
+    pub(crate) no_match_loss: bool,
+    /// Never reset the shape networks.
+    #[arg(long)]
+    pub(crate) no_reset: bool,
+    /// Six DoF in the virtual camera instead of four.
+    #[arg(long)]
+    pub(crate) six_dof: bool,
+    /// Frames added per group in progressive training.
+    #[arg(long)]
+    pub(crate) group_size: Option<usize>,
+    /// Rotation (degrees) since the last reset that triggers a shape reset.
+    #[arg(long)]
+    pub(crate) reset_degrees: Option<f64>,
+    /// Use matches between frames up to this far apart (and compute them that far when missing).
+    #[arg(long)]
+    pub(crate) match_interval: Option<usize>,
+}
+
+impl MethodArgs {
+    pub fn apply(&self, mut c: PoseFreeConfig) -> PoseFreeConfig {
+        if self.no_virtual_camera {
+            c.camera = CameraModel::Real;
+        } else if self.exact_virtual_camera {
+            c.camera = CameraModel::Exact;
+        }
+        c.refine &= !self.no_refine;
+        c.match_loss &= !self.no_match_loss;
+        c.reset &= !self.no_reset;
+        c.six_dof |= self.six_dof;
+        if let Some(g) = self.group_size {
+            c.group_size = g.max(1);
+        }
+        if let Some(d) = self.reset_degrees {
+            c.reset_degrees = d;
+        }
+        if let Some(n) = self.match_interval {
+            c.match_interval = n.max(1);
+        }
+        c
+    }
+}
+
+/// The scan's matches.json, or the built-in matcher's, written there (or beside the output when the
+/// scan folder is read-only) so later runs reuse them.
+pub fn load_or_match(scan: &Scan, interval: usize, out: &Path, quiet: bool) -> Result<MatchSet> {
+    if let Some(set) = MatchSet::read(scan)? {
+        return Ok(set);
+    }
+    let cached = out.join(MATCHES_FILE);
+    if cached.is_file() {
+        let text = std::fs::read_to_string(&cached)?;
+        if let Ok(set) = serde_json::from_str::<MatchSet>(&text) {
+            let stems: Vec<String> = scan.frames.iter().map(|f| f.stem.clone()).collect();
+            if set.frames == stems {
+                return Ok(set);
+            }
+        }
+    }
+    if !quiet {
+        eprintln!("no {MATCHES_FILE} in the scan: matching frames up to {interval} apart (as `fmov matches`)");
+    }
+    let mut matcher = BuiltinMatcher::new(interval);
+    let config = MatchConfig { interval, ..MatchConfig::default() };
+    let set = match_scan(scan, &mut matcher, &config, &mut |_, _| {}, &AtomicBool::new(false))?;
+    if set.write(&scan.root.join(MATCHES_FILE)).is_err() {
+        std::fs::create_dir_all(out)?;
+        set.write(&cached)?;
+    }
+    Ok(set)
+}
+
+/// Runs the method and writes OUT: meshes, poses.json (real camera), virtual_poses.json, frames.json.
+pub fn run_and_write(
+    scan: &Scan,
+    config: &PoseFreeConfig,
+    out: &Path,
+    on_progress: &mut dyn FnMut(Progress),
+    cancel: &AtomicBool,
+) -> Result<PoseFreeResult> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let matches = if config.match_loss { Some(load_or_match(scan, config.match_interval, out, false)?) } else { None };
+    let result = reconstruct_pose_free(scan, config, matches.as_ref(), on_progress, cancel)?;
+    result.mesh.save(&out.join("mesh.ply"))?;
+    result.mesh.save(&out.join("mesh.obj"))?;
+    result.mesh.save(&out.join("mesh.glb"))?;
+    write_poses(&out.join("poses.json"), &result.poses)?;
+    let virtual_poses = serde_json::json!({
+        "camera": config.camera,
+        "note": "object (normalised units) -> ray camera; the ray camera is the frame's virtual camera (crop) or the real one",
+        "frames": result.virtual_frames,
+    });
+    std::fs::write(out.join("virtual_poses.json"), serde_json::to_string_pretty(&virtual_poses)?)?;
+    Ok(result)
+}

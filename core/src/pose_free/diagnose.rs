@@ -1,0 +1,78 @@
+//! Did every frame keep track? The reconstruction's silhouette under a frame's estimated pose against
+//! that frame's mask: surface points are projected and splatted into coarse cells, and the cells
+//! compared with the mask's (IoU). A lost frame shows as a silhouette off its mask.
+
+use crate::camera::Camera;
+use nalgebra::{Isometry3, Point3};
+
+/// Cell side in pixels: coarse enough that surface samples fill the silhouette without holes.
+const CELL: usize = 4;
+
+/// IoU of the splatted silhouette of `points` (object frame) under `pose` and `mask`.
+pub fn silhouette_iou(points: &[Point3<f64>], pose: &Isometry3<f64>, camera: &Camera, mask: &[bool]) -> f64 {
+    let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
+    let (cw, ch) = (w.div_ceil(CELL), h.div_ceil(CELL));
+    let mut splat = vec![false; cw * ch];
+    for p in points {
+        let Some(u) = camera.project(&(pose * p)) else { continue };
+        if u.x < -0.5 || u.y < -0.5 || u.x >= w as f64 - 0.5 || u.y >= h as f64 - 0.5 {
+            continue;
+        }
+        let (x, y) = ((u.x + 0.5) as usize / CELL, (u.y + 0.5) as usize / CELL);
+        splat[y * cw + x] = true;
+    }
+    // Close small gaps between samples: a cell with splatted neighbours on opposite sides is filled.
+    let filled: Vec<bool> = (0..cw * ch)
+        .map(|i| {
+            let (x, y) = (i % cw, i / cw);
+            splat[i]
+                || (x > 0 && x + 1 < cw && splat[i - 1] && splat[i + 1])
+                || (y > 0 && y + 1 < ch && splat[i - cw] && splat[i + cw])
+        })
+        .collect();
+    let mut cells = vec![0u16; cw * ch];
+    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+        cells[(i / w) / CELL * cw + (i % w) / CELL] += 1;
+    }
+    // A mask cell counts when at least half of it is object.
+    let half = (CELL * CELL / 2) as u16;
+    let (mut inter, mut union) = (0usize, 0usize);
+    for i in 0..cw * ch {
+        let m = cells[i] >= half;
+        inter += usize::from(m && filled[i]);
+        union += usize::from(m || filled[i]);
+    }
+    if union == 0 { 0.0 } else { inter as f64 / union as f64 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Intrinsics;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    #[test]
+    fn a_right_pose_agrees_and_a_wrong_one_does_not() {
+        let camera = Camera::pinhole(Intrinsics { width: 160, height: 120, fx: 150.0, fy: 150.0, cx: 79.5, cy: 59.5 });
+        // A sphere of radius 0.1 at 0.5 m: a disc of radius ~30 px.
+        let points: Vec<Point3<f64>> = (0..6000)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f64 + 0.5) / 6000.0;
+                let phi = i as f64 * 2.399_963;
+                let r = (1.0 - z * z).sqrt();
+                Point3::from(Vector3::new(r * phi.cos(), r * phi.sin(), z) * 0.1)
+            })
+            .collect();
+        let mask: Vec<bool> = (0..160 * 120)
+            .map(|i| {
+                let (x, y) = ((i % 160) as f64 - 79.5, (i / 160) as f64 - 59.5);
+                x * x + y * y < 30.0 * 30.0
+            })
+            .collect();
+        let at = |x: f64| Isometry3::from_parts(Translation3::new(x, 0.0, 0.5), UnitQuaternion::identity());
+        let right = silhouette_iou(&points, &at(0.0), &camera, &mask);
+        let wrong = silhouette_iou(&points, &at(0.15), &camera, &mask);
+        assert!(right > 0.85, "{right}");
+        assert!(wrong < 0.2, "{wrong}");
+    }
+}

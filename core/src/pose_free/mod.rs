@@ -1,0 +1,469 @@
+//! Pose-free reconstruction (METHOD.md, Secs. 3.3-3.5): per-frame virtual cameras, segment-free
+//! progressive training with the Pose MLP, the match loss and shape resets, then virtual -> real by
+//! RANSAC EPnP and a global refinement with per-frame 6-DoF poses in the real camera.
+
+pub mod cameras;
+pub mod diagnose;
+pub mod to_real;
+
+use crate::matching::MatchSet;
+use crate::mesh::TriMesh;
+use crate::pose_mlp::PoseMlpConfig;
+use crate::reconstruct::{PhaseTime, Progress, ReconstructError, extract_coloured_mesh};
+use crate::scan::Scan;
+use crate::train::adam::Schedule;
+use crate::train::data::{Normalisation, RayFrame, TrainData};
+use crate::train::mlp_poses::MlpPoses;
+use crate::train::trainer::{MatchEnds, PairRays, RayPool, StepStats, TrainConfig, Trainer};
+use cameras::{CameraModel, RayCamera, ray_camera};
+use nalgebra::{Isometry3, Matrix3, Point2};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// The method's settings; the defaults are what the README's figures were measured with.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PoseFreeConfig {
+    /// Field settings of progressive training (its `steps` is ignored: the schedule below rules).
+    pub train: TrainConfig,
+    pub camera: CameraModel,
+    /// Six DoF in the virtual camera (the centre may leave the axis); always six in the real one.
+    pub six_dof: bool,
+    pub match_loss: bool,
+    /// Matches between frames up to this far apart are used.
+    pub match_interval: usize,
+    pub reset: bool,
+    pub reset_degrees: f64,
+    pub group_size: usize,
+    /// Steps on the first group alone, then per added group.
+    pub first_steps: usize,
+    pub steps_per_group: usize,
+    /// Steps to re-learn the shape after a reset, poses held.
+    pub recovery_steps: usize,
+    /// Steps with all frames at the end of progressive training.
+    pub final_steps: usize,
+    pub newest_fraction: f32,
+    pub pose_lr: f32,
+    pub pose_mlp: PoseMlpConfig,
+    /// The real-camera refinement (off: the "VC only" ablation).
+    pub refine: bool,
+    pub refine_train: TrainConfig,
+    pub refine_pose_lr: f32,
+    /// EPnP inlier threshold, pixels.
+    pub pnp_threshold_px: f64,
+    /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
+    pub lost_iou: f64,
+    pub seed: u64,
+}
+
+impl Default for PoseFreeConfig {
+    fn default() -> Self {
+        let train = TrainConfig {
+            rays_per_step: 1024,
+            fields: crate::field::fields::FieldConfig {
+                sdf_res: 48,
+                colour_res: 48,
+                view_dependent: false,
+                ..Default::default()
+            },
+            upsample: Vec::new(),
+            warmup_steps: 10,
+            ..TrainConfig::default()
+        };
+        let refine_train = TrainConfig {
+            steps: 1200,
+            fields: crate::field::fields::FieldConfig {
+                sdf_res: 48,
+                colour_res: 48,
+                view_dependent: false,
+                ..Default::default()
+            },
+            upsample: vec![(300, 96, 64), (700, 128, 96)],
+            warmup_steps: 50,
+            anneal_fraction: 0.0,
+            weight_match: 0.0,
+            ..TrainConfig::default()
+        };
+        Self {
+            train,
+            camera: CameraModel::Paper,
+            six_dof: false,
+            match_loss: true,
+            match_interval: 10,
+            reset: true,
+            reset_degrees: 60.0,
+            group_size: 1,
+            first_steps: 300,
+            steps_per_group: 40,
+            recovery_steps: 150,
+            final_steps: 200,
+            newest_fraction: 0.8,
+            pose_lr: 1e-3,
+            pose_mlp: PoseMlpConfig::default(),
+            refine: true,
+            refine_train,
+            refine_pose_lr: 5e-4,
+            pnp_threshold_px: 3.0,
+            lost_iou: 0.5,
+            seed: 0,
+        }
+    }
+}
+
+/// A frame's virtual-camera result, for `virtual_poses.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct VirtualFrame {
+    pub frame: usize,
+    /// Object (normalised) -> ray camera, 4x4 rows.
+    pub pose: [[f64; 4]; 4],
+    pub rotation_deg: f64,
+    pub distance: f64,
+    pub camera: RayCamera,
+}
+
+/// Per-frame diagnosis after the run.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameReport {
+    pub frame: usize,
+    pub silhouette_iou: Option<f64>,
+    pub pnp_inliers: Option<f64>,
+    pub lost: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct PoseFreeResult {
+    /// In normalised units (the scale of a monocular result is unknown).
+    pub mesh: TriMesh,
+    /// Real camera, object (normalised) -> camera; None where the frame has no estimate.
+    pub poses: Vec<Option<Isometry3<f64>>>,
+    pub virtual_frames: Vec<VirtualFrame>,
+    pub frames: Vec<FrameReport>,
+    pub resets: Vec<usize>,
+    pub last: StepStats,
+    pub phases: Vec<PhaseTime>,
+    pub samples_per_second: f64,
+    pub skipped_frames: Vec<usize>,
+    pub matches_used: usize,
+}
+
+impl PoseFreeResult {
+    pub fn lost_frames(&self) -> Vec<usize> {
+        self.frames.iter().filter(|f| f.lost).map(|f| f.frame).collect()
+    }
+}
+
+const IDENTITY: Normalisation = Normalisation { centre: [0.0; 3], scale: 1.0 };
+const MAX_ROLLBACKS: usize = 3;
+
+/// Reconstructs the object of `scan` and its pose in every frame from the masks (and `matches`, when
+/// the match loss is on) alone.
+pub fn reconstruct_pose_free(
+    scan: &Scan,
+    config: &PoseFreeConfig,
+    matches: Option<&MatchSet>,
+    progress: &mut dyn FnMut(Progress),
+    cancel: &AtomicBool,
+) -> Result<PoseFreeResult, ReconstructError> {
+    let mut phases = Vec::new();
+    let t0 = Instant::now();
+    progress(Progress::Phase("loading"));
+    let data = TrainData::load(scan)?;
+    if !data.skipped.is_empty() {
+        progress(Progress::Warning(format!(
+            "{} frame(s) with an empty mask are skipped: {:?}",
+            data.skipped.len(),
+            data.skipped
+        )));
+    }
+    let n = data.frames.len();
+    let width = data.camera.intrinsics.width as usize;
+    let cameras: Vec<Option<RayCamera>> =
+        data.frames.iter().map(|f| ray_camera(config.camera, &data.camera, &f.mask, width)).collect();
+    let views: Vec<Matrix3<f64>> = cameras.iter().map(|c| c.map_or_else(Matrix3::identity, |c| c.view)).collect();
+    let fallback = cameras.iter().flatten().next().map_or(1.0, |c| c.base_distance);
+    let base: Vec<f64> = cameras.iter().map(|c| c.map_or(fallback, |c| c.base_distance)).collect();
+    let pair_rays = if config.match_loss { match_rays(&data, matches, config.match_interval) } else { Vec::new() };
+    let matches_used: usize = pair_rays.iter().map(|p| p.points.len()).sum();
+    if config.match_loss && matches_used == 0 {
+        progress(Progress::Warning("no matches between the frames: training without the match loss".into()));
+    }
+    let usable = data.usable.clone();
+    let skipped_frames = data.skipped.clone();
+    let data = Arc::new(data);
+    phases.push(PhaseTime { phase: "loading", wall_s: t0.elapsed().as_secs_f64() });
+
+    // Progressive training in the ray cameras.
+    progress(Progress::Phase("progressive training"));
+    let t1 = Instant::now();
+    let six_dof = config.six_dof || config.camera == CameraModel::Real;
+    let mlp_config = PoseMlpConfig { six_dof, ..config.pose_mlp };
+    let poses = MlpPoses::new(mlp_config, base, config.pose_lr, config.seed);
+    let identity_frames = vec![RayFrame::new(&Isometry3::identity(), &IDENTITY); n];
+    let mut train = config.train.clone();
+    train.seed = config.seed;
+    let mut trainer = Trainer::new(train, data.clone(), identity_frames.clone());
+    trainer.use_pose_mlp(poses, (config.camera != CameraModel::Real).then(|| views.clone()));
+    trainer.set_matches(Arc::new(pair_rays));
+    trainer.anneal_steps = Some(config.first_steps.max(1));
+    let mut samples = 0usize;
+    let mut last = StepStats::default();
+    let mut added: Vec<usize> = Vec::new();
+    let mut resets = Vec::new();
+    let mut reset_ref: Option<usize> = None;
+    let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
+    for (g, group) in groups.iter().enumerate() {
+        let mlp = trainer.pose_mlp_mut().ok_or(ReconstructError::NoSurface)?;
+        for &f in group {
+            let tail = &added[added.len().saturating_sub(2)..];
+            let hint = cameras[f].map(|c| c.centre_offset);
+            mlp.add_frame(f, tail, hint.filter(|_| six_dof));
+            added.push(f);
+        }
+        reset_ref.get_or_insert(group[0]);
+        let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
+        let earlier: Vec<usize> = added[..added.len() - group.len()].to_vec();
+        let pool = RayPool { newest: group.clone(), earlier, newest_fraction: config.newest_fraction };
+        run_block(&mut trainer, pool, steps, cancel, &mut |s| {
+            samples += s.samples;
+            last = *s;
+            progress(Progress::Step(*s));
+        })
+        .map_err(|e| e.at_frame(group[0]))?;
+        progress(Progress::Warning(format!(
+            "frame {} of {}: colour {:.3}, match {:.1} px",
+            added.len(),
+            usable.len(),
+            last.colour_l1,
+            last.match_px
+        )));
+        // Shape reset once the object has turned far enough since the last one (poses kept).
+        let newest = *group.last().unwrap_or(&group[0]);
+        let mlp = trainer.pose_mlp().ok_or(ReconstructError::NoSurface)?;
+        let turned = reset_ref.map_or(0.0, |r| mlp.angle_between(r, newest));
+        if config.reset && turned > config.reset_degrees && g + 1 < groups.len() {
+            resets.push(newest);
+            reset_ref = Some(newest);
+            trainer.reset_fields();
+            progress(Progress::Warning(format!("shape reset after frame {newest} (turned {turned:.0} degrees)")));
+            if let Some(m) = trainer.pose_mlp_mut() {
+                m.frozen = true;
+            }
+            let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
+            let anneal_from = trainer.step;
+            trainer.anneal_steps = Some(anneal_from + config.recovery_steps / 2);
+            run_block(&mut trainer, pool, config.recovery_steps, cancel, &mut |s| {
+                samples += s.samples;
+                progress(Progress::Step(*s));
+            })
+            .map_err(|e| e.at_frame(newest))?;
+            if let Some(m) = trainer.pose_mlp_mut() {
+                m.frozen = false;
+            }
+        }
+    }
+    // All frames together, newest and oldest alike.
+    let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
+    run_block(&mut trainer, pool, config.final_steps, cancel, &mut |s| {
+        samples += s.samples;
+        last = *s;
+        progress(Progress::Step(*s));
+    })
+    .map_err(|e| e.at_frame(*usable.last().unwrap_or(&0)))?;
+    let progressive_s = t1.elapsed().as_secs_f64();
+    phases.push(PhaseTime { phase: "progressive training", wall_s: progressive_s });
+
+    // Virtual -> real.
+    progress(Progress::Phase("virtual to real (EPnP)"));
+    let t2 = Instant::now();
+    let mlp = trainer.pose_mlp().ok_or(ReconstructError::NoSurface)?.clone();
+    let mesh = extract_coloured_mesh(&trainer, &IDENTITY)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed);
+    let points = mesh.sample_surface(1000, &mut rng);
+    let focal = data.camera.intrinsics.fx.min(data.camera.intrinsics.fy);
+    let mut virtual_frames = Vec::new();
+    let mut real: Vec<Option<to_real::RealPose>> = vec![None; n];
+    for &f in &usable {
+        let pose = mlp.pose(f);
+        let view = if config.camera == CameraModel::Real { Matrix3::identity() } else { views[f] };
+        real[f] = to_real::real_pose(&points, &pose, &view, config.pnp_threshold_px / focal, config.seed + f as u64);
+        if let Some(camera) = cameras[f] {
+            virtual_frames.push(VirtualFrame {
+                frame: f,
+                pose: rows(&pose),
+                rotation_deg: pose.rotation.angle().to_degrees(),
+                distance: pose.translation.vector.norm(),
+                camera,
+            });
+        }
+    }
+    phases.push(PhaseTime { phase: "virtual to real", wall_s: t2.elapsed().as_secs_f64() });
+
+    // Global refinement w.r.t. the real camera: 6-DoF per frame, all frames.
+    let mut poses: Vec<Option<Isometry3<f64>>> = real.iter().map(|r| r.map(|r| r.pose)).collect();
+    let mut final_trainer = trainer;
+    if config.refine {
+        progress(Progress::Phase("global refinement"));
+        let t3 = Instant::now();
+        let initial = fill_missing(&poses);
+        let mut refine = config.refine_train.clone();
+        refine.seed = config.seed;
+        refine.fields.sdf_res = final_trainer.fields.sdf.res;
+        refine.fields.colour_res = final_trainer.fields.colour.res;
+        let mut t = Trainer::new(refine, data.clone(), identity_frames);
+        t.restore(final_trainer.fields.clone());
+        t.optimise_poses(initial, IDENTITY, config.refine_pose_lr, 0);
+        let good: Vec<usize> = usable.iter().copied().filter(|&f| poses[f].is_some()).collect();
+        let pool = RayPool { newest: good, earlier: Vec::new(), newest_fraction: 1.0 };
+        let steps = t.config.steps;
+        run_block(&mut t, pool, steps, cancel, &mut |s| {
+            samples += s.samples;
+            last = *s;
+            progress(Progress::Step(*s));
+        })
+        .map_err(|e| e.at_frame(0))?;
+        let refined = t.current_poses().unwrap_or_default();
+        for f in 0..n {
+            if poses[f].is_some() {
+                poses[f] = refined.get(f).copied();
+            }
+        }
+        final_trainer = t;
+        phases.push(PhaseTime { phase: "global refinement", wall_s: t3.elapsed().as_secs_f64() });
+    }
+
+    progress(Progress::Phase("meshing"));
+    let t4 = Instant::now();
+    let mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
+    let check_points = mesh.sample_surface(8000, &mut rng);
+    let frames: Vec<FrameReport> = (0..n)
+        .map(|f| {
+            let iou = poses[f].map(|p| diagnose::silhouette_iou(&check_points, &p, &data.camera, &data.frames[f].mask));
+            let inliers = real[f].map(|r| r.inlier_fraction);
+            let lost = data.frames[f].mask_area > 0 && iou.is_none_or(|v| v < config.lost_iou);
+            FrameReport { frame: f, silhouette_iou: iou, pnp_inliers: inliers, lost }
+        })
+        .collect();
+    phases.push(PhaseTime { phase: "meshing", wall_s: t4.elapsed().as_secs_f64() });
+    let train_s =
+        progressive_s + phases.iter().filter(|p| p.phase == "global refinement").map(|p| p.wall_s).sum::<f64>();
+    Ok(PoseFreeResult {
+        mesh,
+        poses,
+        virtual_frames,
+        frames,
+        resets,
+        last,
+        phases,
+        samples_per_second: samples as f64 / train_s.max(1e-9),
+        skipped_frames,
+        matches_used,
+    })
+}
+
+/// Why a block of steps stopped.
+enum BlockError {
+    Cancelled(usize),
+    Diverged(usize),
+}
+
+impl BlockError {
+    fn at_frame(self, frame: usize) -> ReconstructError {
+        match self {
+            BlockError::Cancelled(step) => ReconstructError::Cancelled { step },
+            BlockError::Diverged(step) => ReconstructError::DivergedAt { step, frame },
+        }
+    }
+}
+
+/// `steps` steps on `pool` with a fresh warm-up + cosine schedule; a non-finite step rolls the
+/// fields and poses back to the block's start with halved learning rates (three times at most).
+fn run_block(
+    trainer: &mut Trainer,
+    pool: RayPool,
+    steps: usize,
+    cancel: &AtomicBool,
+    on_step: &mut dyn FnMut(&StepStats),
+) -> Result<(), BlockError> {
+    trainer.set_pool(Some(pool));
+    let start_fields = trainer.fields.clone();
+    let start_mlp = trainer.pose_mlp().cloned();
+    let mut rollbacks = 0;
+    let mut done = 0;
+    let warmup = trainer.config.warmup_steps.min(steps / 4);
+    trainer.phase_schedule = Some((trainer.step, Schedule { warmup_steps: warmup, total_steps: steps, alpha: 0.5 }));
+    while done < steps {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(BlockError::Cancelled(trainer.step));
+        }
+        let stats = trainer.step();
+        let finite = stats.is_finite() && trainer.fields.variance.is_finite();
+        if !finite {
+            rollbacks += 1;
+            if rollbacks > MAX_ROLLBACKS {
+                return Err(BlockError::Diverged(stats.step));
+            }
+            trainer.restore(start_fields.clone());
+            if let (Some(m), Some(saved)) = (trainer.pose_mlp_mut(), start_mlp.clone()) {
+                *m = saved;
+            }
+            trainer.lr_scale *= 0.5;
+            done = 0;
+            continue;
+        }
+        on_step(&stats);
+        done += 1;
+    }
+    Ok(())
+}
+
+/// Frames without a pose take their nearest neighbour's (they are not trained on, only carried).
+fn fill_missing(poses: &[Option<Isometry3<f64>>]) -> Vec<Isometry3<f64>> {
+    (0..poses.len())
+        .map(|f| {
+            (0..poses.len())
+                .flat_map(|d| [f.checked_sub(d), Some(f + d)])
+                .flatten()
+                .find_map(|g| poses.get(g).copied().flatten())
+                .unwrap_or_else(Isometry3::identity)
+        })
+        .collect()
+}
+
+/// The scan's matches as rays between usable frames up to `interval` apart.
+fn match_rays(data: &TrainData, matches: Option<&MatchSet>, interval: usize) -> Vec<PairRays> {
+    let Some(set) = matches else { return Vec::new() };
+    let usable = |f: usize| data.frames.get(f).is_some_and(|fr| fr.mask_area > 0);
+    set.pairs
+        .iter()
+        .filter(|p| p.b - p.a <= interval && usable(p.a) && usable(p.b))
+        .map(|p| PairRays {
+            a: p.a,
+            b: p.b,
+            points: p
+                .matches
+                .iter()
+                .map(|m| {
+                    let (ua, ub) = (
+                        Point2::new(f64::from(m.a[0]), f64::from(m.a[1])),
+                        Point2::new(f64::from(m.b[0]), f64::from(m.b[1])),
+                    );
+                    let (na, nb) = (data.camera.undistort_to_normalised(ua), data.camera.undistort_to_normalised(ub));
+                    MatchEnds {
+                        dir_a: data.camera.unproject(ua).cast(),
+                        dir_b: data.camera.unproject(ub).cast(),
+                        norm_a: [na.x, na.y],
+                        norm_b: [nb.x, nb.y],
+                    }
+                })
+                .collect(),
+        })
+        .collect()
+}
+
+fn rows(p: &Isometry3<f64>) -> [[f64; 4]; 4] {
+    let m = p.to_homogeneous();
+    std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
