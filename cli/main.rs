@@ -1,5 +1,6 @@
 //! `fmov`: the headless engine's command line. It depends on `fmov-core` only (no GUI crates).
 
+mod bench;
 mod check;
 mod demo;
 mod eval;
@@ -37,6 +38,8 @@ enum Command {
     Masks(masks::Args),
     /// 2D matches between frames up to --interval apart, inside the masks; writes SCAN/matches.json.
     Matches(matches::Args),
+    /// Run the paper's ablations (and the known-pose row) on scans and print the table.
+    Bench(bench::Args),
     /// Score a result folder (poses.json + mesh) against a scan's ground truth; writes metrics.json.
     Eval(eval::Args),
 }
@@ -51,6 +54,7 @@ fn main() -> ExitCode {
         Command::Matches(args) => matches::run(&args),
         Command::Masks(args) => masks::run(&args),
         Command::Reconstruct(args) => reconstruct::run(&args),
+        Command::Bench(args) => bench::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -67,32 +67,27 @@ impl MethodArgs {
     }
 }
 
-/// The scan's matches.json, or the built-in matcher's, written there (or beside the output when the
-/// scan folder is read-only) so later runs reuse them.
+/// The scan's matches.json (from `fmov matches`), else those of an earlier run in `out`, else the
+/// built-in matcher's, written to `out` (the scan folder is input and is left as it is).
 pub fn load_or_match(scan: &Scan, interval: usize, out: &Path, quiet: bool) -> Result<MatchSet> {
     if let Some(set) = MatchSet::read(scan)? {
         return Ok(set);
     }
     let cached = out.join(MATCHES_FILE);
-    if cached.is_file() {
-        let text = std::fs::read_to_string(&cached)?;
-        if let Ok(set) = serde_json::from_str::<MatchSet>(&text) {
-            let stems: Vec<String> = scan.frames.iter().map(|f| f.stem.clone()).collect();
-            if set.frames == stems {
-                return Ok(set);
-            }
+    if let Some(set) = std::fs::read_to_string(&cached).ok().and_then(|t| serde_json::from_str::<MatchSet>(&t).ok()) {
+        let stems: Vec<String> = scan.frames.iter().map(|f| f.stem.clone()).collect();
+        if set.frames == stems && set.interval >= interval {
+            return Ok(set);
         }
     }
     if !quiet {
-        eprintln!("no {MATCHES_FILE} in the scan: matching frames up to {interval} apart (as `fmov matches`)");
+        eprintln!("no {MATCHES_FILE} in the scan: matching frames up to {interval} apart (as `fmov matches` would)");
     }
     let mut matcher = BuiltinMatcher::new(interval);
     let config = MatchConfig { interval, ..MatchConfig::default() };
     let set = match_scan(scan, &mut matcher, &config, &mut |_, _| {}, &AtomicBool::new(false))?;
-    if set.write(&scan.root.join(MATCHES_FILE)).is_err() {
-        std::fs::create_dir_all(out)?;
-        set.write(&cached)?;
-    }
+    std::fs::create_dir_all(out)?;
+    set.write(&cached)?;
     Ok(set)
 }
 

@@ -11,6 +11,27 @@ fn small_scan(dir: &std::path::Path, extra: &[&str]) -> std::path::PathBuf {
     scan
 }
 
+/// The first `keep` frames of a 100-frame soup-can scan (4 degrees per frame, as a hand turns an
+/// object; a short synthetic scan would turn 400 degrees in fewer, larger steps).
+fn can_scan_head(dir: &std::path::Path, keep: usize) -> std::path::PathBuf {
+    let scan = dir.join("can");
+    let mesh = assets().join("ycb/005_tomato_soup_can/mesh.obj");
+    let o = fmov(&["synth", path_str(&mesh), "--out", path_str(&scan), "--frames", "100", "--seed", "5"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for i in keep..100 {
+        for folder in ["frames", "masks"] {
+            std::fs::remove_file(scan.join(format!("{folder}/{i:06}.png"))).expect("remove a frame");
+        }
+    }
+    let poses_path = scan.join("gt/poses.json");
+    let mut poses: serde_json::Value = read_json(&poses_path);
+    if let Some(list) = poses["object_to_camera"].as_array_mut() {
+        list.truncate(keep);
+    }
+    std::fs::write(&poses_path, poses.to_string()).expect("write poses");
+    scan
+}
+
 #[test]
 fn known_pose_reconstruction_is_accurate_and_complete() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -36,14 +57,54 @@ fn known_pose_reconstruction_is_accurate_and_complete() {
     assert!(glb.colors.is_some() && glb.triangles.len() > 1000);
 }
 
+/// The method end to end without any pose input: masks and frames in, mesh and trajectory out,
+/// scored against the ground truth the run never saw.
+#[test]
+fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scan = can_scan_head(dir.path(), 40);
+    let out = dir.path().join("out");
+    let o = fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--preset", "fast"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in ["mesh.glb", "mesh.ply", "poses.json", "virtual_poses.json", "report.json"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    assert!(out.join("matches.json").is_file(), "the matches are computed and kept with the result");
+    assert!(!scan.join("matches.json").exists(), "the scan folder is left as it was");
+    let report: serde_json::Value = read_json(&out.join("report.json"));
+    let phases: Vec<&str> =
+        report["phases"].as_array().expect("phases").iter().filter_map(|p| p["phase"].as_str()).collect();
+    for p in ["progressive training", "virtual to real", "global refinement", "meshing"] {
+        assert!(phases.contains(&p), "phase {p} missing from {phases:?}");
+    }
+    let virtual_poses: serde_json::Value = read_json(&out.join("virtual_poses.json"));
+    assert_eq!(virtual_poses["frames"].as_array().map(Vec::len), Some(40));
+    // Measured (release): auc_ate 8.63, rpe_r 0.85 deg, hd_rmse 2.70 mm in 113 s.
+    const AUC_MIN: f64 = 6.5;
+    const RPE_R_MAX: f64 = 2.0;
+    const HD_MAX: f64 = 5.0;
+    let o = fmov(&["eval", "--scan", path_str(&scan), "--result", path_str(&out), "--samples", "30000"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let m: serde_json::Value = read_json(&out.join("metrics.json"));
+    let (auc, rpe_r, hd) = (
+        m["auc_ate"].as_f64().expect("auc"),
+        m["rpe_r_deg"].as_f64().expect("rpe"),
+        m["hd_rmse_mm"].as_f64().expect("hd"),
+    );
+    println!("auc_ate {auc:.2}, rpe_r {rpe_r:.2} deg, hd_rmse {hd:.2} mm");
+    assert!(auc > AUC_MIN && rpe_r < RPE_R_MAX && hd < HD_MAX, "auc {auc}, rpe_r {rpe_r}, hd {hd}");
+    assert!(report["lost_frames"].as_array().is_some_and(Vec::is_empty), "{}", report["lost_frames"]);
+}
+
 #[test]
 fn reconstruct_rejects_bad_input_cleanly() {
     let dir = tempfile::tempdir().expect("tempdir");
     let scan = small_scan(dir.path(), &[]);
     let out = dir.path().join("out");
-    let err = assert_clean_failure(&fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out)]));
-    assert!(err.contains("--poses gt"), "{err}");
     std::fs::rename(scan.join("masks"), dir.path().join("masks_away")).expect("mv");
+    // Pose-free (the default) needs masks too.
+    let err = assert_clean_failure(&fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out)]));
+    assert!(err.contains("no masks"), "{err}");
     let err = assert_clean_failure(&fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--poses", "gt"]));
     assert!(err.contains("no masks"), "{err}");
     std::fs::rename(dir.path().join("masks_away"), scan.join("masks")).expect("mv");
