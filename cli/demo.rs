@@ -16,6 +16,10 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// Run the pose-free method instead of the known-pose reconstruction (on the demo's mustard
+    /// bottle, 6.7 degrees per frame, it does not keep track yet: see the README).
+    #[arg(long)]
+    pose_free: bool,
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
@@ -23,11 +27,12 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if !scan.is_dir() {
         bail!("{}: the demo scan is not there; pass --scan with a scan folder", scan.display());
     }
-    println!("fmov demo: reconstructing {} (known poses, fast preset)", scan.display());
-    reconstruct::run(&reconstruct::Args {
+    let mode = if args.pose_free { "pose-free" } else { "known poses" };
+    println!("fmov demo: reconstructing {} ({mode}, fast preset)", scan.display());
+    let code = reconstruct::run(&reconstruct::Args {
         scan: scan.clone(),
         out: args.out.clone(),
-        poses: Some(reconstruct::PoseSource::Gt),
+        poses: (!args.pose_free).then_some(reconstruct::PoseSource::Gt),
         preset: reconstruct::PresetArg::Fast,
         threads: args.threads,
         steps: None,
@@ -35,5 +40,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         config: None,
         method: Default::default(),
     })?;
+    if code != ExitCode::SUCCESS {
+        return Ok(code);
+    }
     eval::run(&eval::Args { scan, result: args.out.clone(), samples: 100_000 })
 }
