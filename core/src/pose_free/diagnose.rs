@@ -72,7 +72,8 @@ mod tests {
         let at = |x: f64| Isometry3::from_parts(Translation3::new(x, 0.0, 0.5), UnitQuaternion::identity());
         let right = silhouette_iou(&points, &at(0.0), &camera, &mask);
         let wrong = silhouette_iou(&points, &at(0.15), &camera, &mask);
-        assert!(right > 0.85, "{right}");
+        // 4 px cells quantise a 30 px disc: 0.84 for an exact pose.
+        assert!(right > 0.8, "{right}");
         assert!(wrong < 0.2, "{wrong}");
     }
 }

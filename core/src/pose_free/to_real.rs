@@ -46,10 +46,27 @@ pub fn real_pose(
 mod tests {
     use super::*;
     use crate::camera::Intrinsics;
-    use crate::virtual_camera::Crop;
+    use crate::virtual_camera::{Crop, LookAt};
     use nalgebra::{Translation3, UnitQuaternion};
 
-    /// The paper's sheared camera: EPnP recovers the real pose a 4-DoF virtual pose stands for.
+    fn points() -> Vec<Point3<f64>> {
+        use rand::Rng;
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+        (0..300)
+            .map(|_| {
+                let v = nalgebra::Vector3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                );
+                Point3::from(v.normalize() * 0.04)
+            })
+            .collect()
+    }
+
+    /// The exact virtual camera: EPnP gives back the real pose. The paper's sheared one: the 4-DoF
+    /// pose is only the rotation nearest to A R, off by about half the shear (the mask centre's offset
+    /// over the focal length, 0.23 here), which EPnP cannot undo and the refinement has to.
     #[test]
     fn epnp_recovers_the_real_pose_behind_a_virtual_one() {
         let k = Intrinsics { width: 640, height: 480, fx: 600.0, fy: 600.0, cx: 319.5, cy: 239.5 };
@@ -59,25 +76,22 @@ mod tests {
         );
         let centre = Point2::new(k.fx * 0.1 / 0.5 + k.cx, k.fy * -0.06 / 0.5 + k.cy);
         let crop = Crop { centre, scale: 2.0, size: 256 };
+        let error = |got: &RealPose| {
+            let angle = (got.pose.rotation.inverse() * real.rotation).angle().to_degrees();
+            (angle, (got.pose.translation.vector - real.translation.vector).norm())
+        };
+        let look = LookAt::through(&k, centre, &crop);
+        let in_look = Isometry3::from_parts(Translation3::identity(), look.look.inverse()) * real;
+        let view = *look.look.inverse().to_rotation_matrix().matrix();
+        let exact = real_pose(&points(), &in_look, &view, 3.0 / 600.0, 0).expect("a pose");
+        let (angle, shift) = error(&exact);
+        assert!(angle < 0.01 && shift < 1e-5, "exact: {angle} deg, {shift} m");
+        assert!(exact.inlier_fraction > 0.99);
         let (rv, d) = crop.real_to_virtual(&k, &real);
         let virtual_pose = Isometry3::from_parts(Translation3::new(0.0, 0.0, d), rv);
-        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
-        let points: Vec<Point3<f64>> = (0..300)
-            .map(|_| {
-                use rand::Rng;
-                let v = nalgebra::Vector3::new(
-                    rng.random_range(-1.0..1.0),
-                    rng.random_range(-1.0..1.0),
-                    rng.random_range(-1.0..1.0),
-                );
-                Point3::from(v.normalize() * 0.04)
-            })
-            .collect();
-        let got = real_pose(&points, &virtual_pose, &crop.shear(&k), 3.0 / 600.0, 0).expect("a pose");
-        let angle = (got.pose.rotation.inverse() * real.rotation).angle().to_degrees();
-        let shift = (got.pose.translation.vector - real.translation.vector).norm();
-        // The 4-DoF pose only approximates the sheared one; EPnP finds the rigid pose nearest to it.
-        assert!(angle < 1.0 && shift < 5e-3, "{angle} deg, {shift} m");
-        assert!(got.inlier_fraction > 0.9);
+        let paper = real_pose(&points(), &virtual_pose, &crop.shear(&k), 3.0 / 600.0, 0).expect("a pose");
+        let (angle, shift) = error(&paper);
+        let bound = (0.6 * (0.2f64.powi(2) + 0.12f64.powi(2)).sqrt()).to_degrees();
+        assert!(angle < bound && shift < 0.01, "paper: {angle} deg (bound {bound}), {shift} m");
     }
 }
