@@ -65,16 +65,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         PresetArg::Default => Preset::Default,
         PresetArg::Quality => Preset::Quality,
     };
-    let mut config = preset.config();
-    if let Some(path) = &args.config {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let overrides: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-        let mut merged = serde_json::to_value(&config)?;
-        merge(&mut merged, overrides);
-        config = serde_json::from_value(merged)
-            .with_context(|| format!("{}: not valid training settings", path.display()))?;
-    }
+    let merged = with_overrides(serde_json::to_value(preset.config())?, args.config.as_deref())?;
+    let mut config: fmov_core::train::trainer::TrainConfig =
+        serde_json::from_value(merged).context("--config: not valid training settings")?;
     if let Some(steps) = args.steps {
         config.steps = steps.max(1);
     }
@@ -142,6 +135,19 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `config` (as JSON) with the keys of the JSON file at `path` (any subset of the settings) written
+/// over it; the caller reads the result back into its settings type.
+fn with_overrides(config: serde_json::Value, path: Option<&std::path::Path>) -> Result<serde_json::Value> {
+    let mut merged = config;
+    if let Some(path) = path {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let overrides: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        merge(&mut merged, overrides);
+    }
+    Ok(merged)
+}
+
 /// Recursively overwrites `base` with the keys of `overrides`.
 fn merge(base: &mut serde_json::Value, overrides: serde_json::Value) {
     match (base, overrides) {
@@ -161,16 +167,10 @@ fn merge(base: &mut serde_json::Value, overrides: serde_json::Value) {
 
 /// The pose-free method: progress per phase, outputs, and a diagnosis of frames that lost track.
 fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
-    let mut config = args.method.apply(pose_free_preset(args.preset));
-    if let Some(path) = &args.config {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let overrides: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-        let mut merged = serde_json::to_value(&config)?;
-        merge(&mut merged, overrides);
-        config = serde_json::from_value(merged)
-            .with_context(|| format!("{}: not valid pose-free settings", path.display()))?;
-    }
+    let method = args.method.apply(pose_free_preset(args.preset));
+    let merged = with_overrides(serde_json::to_value(method)?, args.config.as_deref())?;
+    let mut config: PoseFreeConfig =
+        serde_json::from_value(merged).context("--config: not valid pose-free settings")?;
     if let Some(steps) = args.steps {
         config.steps_per_group = steps.max(1);
     }
