@@ -17,8 +17,9 @@ pub struct FieldConfig {
     pub colour_hidden: usize,
     /// Radius of the initial sphere.
     pub init_radius: f32,
-    /// Colour may depend on the viewing direction. Off while poses are unknown: a view-dependent
-    /// colour can imitate a small turn of the object, which then goes unestimated.
+    /// Colour may depend on the viewing direction. Off (pose-free training), it sees the view only
+    /// through the cosine between normal and view: shading from a light near the camera is still
+    /// expressible, but a view-dependent colour that imitates a small turn of the object is not.
     #[serde(default = "yes")]
     pub view_dependent: bool,
 }
@@ -127,7 +128,7 @@ impl Fields {
         self.colour.values(&colour_cell, &mut scratch.input[..f]);
         let n = gradient / gradient.norm().max(1e-6);
         scratch.input[f..f + 3].copy_from_slice(n.as_slice());
-        let view = if self.view_dependent { *view } else { Vector3::zeros() };
+        let view = if self.view_dependent { *view } else { Vector3::new(n.dot(view), 0.0, 0.0) };
         scratch.input[f + 3..f + 6].copy_from_slice(view.as_slice());
         let out = self.mlp.forward(&scratch.input, &mut scratch.mlp);
         PointEval { sdf_cell, colour_cell, sdf, gradient, rgb: [out[0], out[1], out[2]] }

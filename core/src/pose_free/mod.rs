@@ -45,6 +45,14 @@ pub struct PoseFreeConfig {
     pub recovery_steps: usize,
     /// Steps with all frames at the end of progressive training.
     pub final_steps: usize,
+    /// Every this many groups, a block of `consolidate_steps` with rays from all frames so far alike
+    /// (poses free): early frames, whose turn the first thin-baseline shape mis-scales, keep being
+    /// corrected as the shape improves. 0: never.
+    pub consolidate_every: usize,
+    pub consolidate_steps: usize,
+    /// Steps per new group with the fields frozen before joint training: the new frames are first
+    /// registered to the current shape, so the shape cannot bend to absorb their misalignment.
+    pub track_steps: usize,
     pub newest_fraction: f32,
     pub pose_lr: f32,
     pub pose_mlp: PoseMlpConfig,
@@ -102,6 +110,9 @@ impl Default for PoseFreeConfig {
             steps_per_group: 40,
             recovery_steps: 150,
             final_steps: 200,
+            consolidate_every: 0,
+            consolidate_steps: 60,
+            track_steps: 0,
             newest_fraction: 0.8,
             pose_lr: 1e-3,
             pose_mlp: PoseMlpConfig::default(),
@@ -228,6 +239,16 @@ pub fn reconstruct_pose_free(
         let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
         let earlier: Vec<usize> = added[..added.len() - group.len()].to_vec();
         let pool = RayPool { newest: group.clone(), earlier, newest_fraction: config.newest_fraction };
+        if g > 0 && config.track_steps > 0 {
+            trainer.freeze_fields = true;
+            let only_new = RayPool { newest: group.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
+            let tracked = run_block(&mut trainer, only_new, config.track_steps, cancel, &mut |s| {
+                samples += s.samples;
+                progress(Progress::Step(*s));
+            });
+            trainer.freeze_fields = false;
+            tracked.map_err(|e| e.at_frame(group[0]))?;
+        }
         run_block(&mut trainer, pool, steps, cancel, &mut |s| {
             samples += s.samples;
             last = *s;
@@ -241,6 +262,14 @@ pub fn reconstruct_pose_free(
             last.colour_l1,
             last.match_px
         )));
+        if config.consolidate_every > 0 && g > 0 && g % config.consolidate_every == 0 {
+            let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
+            run_block(&mut trainer, pool, config.consolidate_steps, cancel, &mut |s| {
+                samples += s.samples;
+                progress(Progress::Step(*s));
+            })
+            .map_err(|e| e.at_frame(group[0]))?;
+        }
         // Shape reset once the object has turned far enough since the last one (poses kept).
         let newest = *group.last().unwrap_or(&group[0]);
         let mlp = trainer.pose_mlp().ok_or(ReconstructError::NoSurface)?;

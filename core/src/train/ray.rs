@@ -328,7 +328,11 @@ pub(super) fn render_samples(
         let d_out = w.grads[i].rgb;
         fields.mlp.backward(&mut w.mlp_scratch[i], &d_out, &mut w.mlp_grad, &mut w.d_input);
         let n = g / norm;
-        let d_n = Vector3::new(w.d_input[f], w.d_input[f + 1], w.d_input[f + 2]);
+        let mut d_n = Vector3::new(w.d_input[f], w.d_input[f + 1], w.d_input[f + 2]);
+        if !fields.view_dependent {
+            // The view slot holds cos = n . dir.
+            d_n += job.dir * w.d_input[f + 3];
+        }
         d_g += (d_n - n * n.dot(&d_n)) / norm;
         w.sdf_grad.add_value_and_gradient(&p.sdf_cell, 0, w.grads[i].sdf, &d_g);
         w.colour_grad.add_values(&p.colour_cell, &w.d_input[..f]);
@@ -343,7 +347,7 @@ pub(super) fn render_samples(
             let d_view = if fields.view_dependent {
                 Vector3::new(w.d_input[f + 3], w.d_input[f + 4], w.d_input[f + 5])
             } else {
-                Vector3::zeros()
+                n * w.d_input[f + 3]
             };
             rg.dir += d_x * w.t[i] + g * w.grads[i].cos + d_view;
         }
@@ -498,7 +502,14 @@ pub(super) mod tests {
     /// The ray gradient (what pose optimisation consumes) against central differences.
     #[test]
     fn ray_gradient_matches_finite_differences() {
-        let (fields, mut w, job) = setup();
+        for view_dependent in [true, false] {
+            check_ray_gradient(view_dependent);
+        }
+    }
+
+    fn check_ray_gradient(view_dependent: bool) {
+        let (mut fields, mut w, job) = setup();
+        fields.view_dependent = view_dependent;
         let t: Vec<f32> = (0..40).map(|i| 1.8 + 1.4 * i as f32 / 40.0).collect();
         let mut grad = RayGrad::default();
         let base = loss(&fields, &mut w, &job, &t, Some(&mut grad));

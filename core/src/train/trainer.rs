@@ -145,6 +145,8 @@ pub struct Trainer {
     pub phase_schedule: Option<(usize, Schedule)>,
     /// Steps over which NeuS's cosine is annealed, when not a fraction of `config.steps`.
     pub anneal_steps: Option<usize>,
+    /// Only the poses move (tracking a new frame against the current shape).
+    pub freeze_fields: bool,
 }
 
 /// Where poses come from.
@@ -240,6 +242,7 @@ impl Trainer {
             matches: Arc::new(Vec::new()),
             phase_schedule: None,
             anneal_steps: None,
+            freeze_fields: false,
             config,
         };
         t.rebuild_workers();
@@ -577,26 +580,28 @@ impl Trainer {
         // Adam moves every touched voxel by about the learning rate: keep that a fixed fraction of a
         // cell as the grid is refined, or a fine grid turns noisy.
         let cell_scale = (c.fields.sdf_res.max(2) - 1) as f32 / (self.fields.sdf.res - 1) as f32;
-        let lr_sdf = c.lr_sdf * f * cell_scale;
-        self.adam_sdf.update_rows(
-            &mut self.fields.sdf.data,
-            &master.sdf_grad.grad,
-            &master.sdf_grad.touched,
-            1,
-            lr_sdf,
-        );
-        let ch = self.fields.colour.channels;
-        self.adam_colour.update_rows(
-            &mut self.fields.colour.data,
-            &master.colour_grad.grad,
-            &master.colour_grad.touched,
-            ch,
-            c.lr_colour * f,
-        );
-        self.adam_mlp.update(&mut self.fields.mlp.params, &master.mlp_grad, c.lr_mlp * f);
-        let mut variance = [self.fields.variance];
-        self.adam_variance.update(&mut variance, &[master.d_variance], c.lr_variance * f);
-        self.fields.variance = variance[0];
+        if !self.freeze_fields {
+            let lr_sdf = c.lr_sdf * f * cell_scale;
+            self.adam_sdf.update_rows(
+                &mut self.fields.sdf.data,
+                &master.sdf_grad.grad,
+                &master.sdf_grad.touched,
+                1,
+                lr_sdf,
+            );
+            let ch = self.fields.colour.channels;
+            self.adam_colour.update_rows(
+                &mut self.fields.colour.data,
+                &master.colour_grad.grad,
+                &master.colour_grad.touched,
+                ch,
+                c.lr_colour * f,
+            );
+            self.adam_mlp.update(&mut self.fields.mlp.params, &master.mlp_grad, c.lr_mlp * f);
+            let mut variance = [self.fields.variance];
+            self.adam_variance.update(&mut variance, &[master.d_variance], c.lr_variance * f);
+            self.fields.variance = variance[0];
+        }
         match &mut self.poses {
             PoseModel::Corrections(p) if self.step >= p.start_step => {
                 let mut grad: Vec<f32> = master.pose_grad.iter().flat_map(|g| g.map(|v| v as f32)).collect();
