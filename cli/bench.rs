@@ -63,7 +63,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         let out = args.out.join(&name);
         std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
         // Matches once per scan, shared by the rows.
-        load_or_match(&scan, 10, &out, false)?;
+        let matches = load_or_match(&scan, 10, &out, false)?;
         let options = EvalOptions::default();
         for (row, label, method) in rows() {
             if !wanted(row) {
@@ -73,7 +73,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             let config = method.apply(pose_free_preset(args.preset));
             let dir = out.join(row);
             let t0 = Instant::now();
-            let outcome = run_and_write(&scan, &config, &dir, &mut |_| {}, &cancel);
+            let outcome = run_and_write(&scan, &config, Some(&matches), &dir, &mut |_| {}, &cancel);
             let wall_s = t0.elapsed().as_secs_f64();
             let entry = match outcome {
                 Ok(result) => {

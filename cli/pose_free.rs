@@ -92,16 +92,22 @@ pub fn load_or_match(scan: &Scan, interval: usize, out: &Path, quiet: bool) -> R
 }
 
 /// Runs the method and writes OUT: meshes, poses.json (real camera), virtual_poses.json, frames.json.
+/// `matches`: already loaded ones (the bench shares them between rows); None: `load_or_match`.
 pub fn run_and_write(
     scan: &Scan,
     config: &PoseFreeConfig,
+    matches: Option<&MatchSet>,
     out: &Path,
     on_progress: &mut dyn FnMut(Progress),
     cancel: &AtomicBool,
 ) -> Result<PoseFreeResult> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let matches = if config.match_loss { Some(load_or_match(scan, config.match_interval, out, false)?) } else { None };
-    let result = reconstruct_pose_free(scan, config, matches.as_ref(), on_progress, cancel)?;
+    let loaded = match (config.match_loss, matches) {
+        (false, _) | (true, Some(_)) => None,
+        (true, None) => Some(load_or_match(scan, config.match_interval, out, false)?),
+    };
+    let matches = if config.match_loss { matches.or(loaded.as_ref()) } else { None };
+    let result = reconstruct_pose_free(scan, config, matches, on_progress, cancel)?;
     result.mesh.save(&out.join("mesh.ply"))?;
     result.mesh.save(&out.join("mesh.obj"))?;
     result.mesh.save(&out.join("mesh.glb"))?;

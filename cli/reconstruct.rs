@@ -203,7 +203,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
         }
         Progress::Warning(w) => bar.suspend(|| eprintln!("{w}")),
     };
-    let result = crate::pose_free::run_and_write(scan, &config, &args.out, &mut on_progress, &cancel)?;
+    let result = crate::pose_free::run_and_write(scan, &config, None, &args.out, &mut on_progress, &cancel)?;
     bar.finish_and_clear();
     let wall_s = start.elapsed().as_secs_f64();
     let lost = result.lost_frames();

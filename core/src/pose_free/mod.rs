@@ -47,7 +47,8 @@ pub struct PoseFreeConfig {
     pub final_steps: usize,
     /// Every this many groups, a block of `consolidate_steps` with rays from all frames so far alike
     /// (poses free): early frames, whose turn the first thin-baseline shape mis-scales, keep being
-    /// corrected as the shape improves. 0: never.
+    /// corrected as the shape improves. 0: never. Measured on the 100-frame occluded can: every 5
+    /// groups took AUC_ATE from 3.48 to 4.27; every 2 lost frames 90-98.
     pub consolidate_every: usize,
     pub consolidate_steps: usize,
     /// Steps per new group with the fields frozen before joint training: the new frames are first
@@ -110,7 +111,7 @@ impl Default for PoseFreeConfig {
             steps_per_group: 40,
             recovery_steps: 150,
             final_steps: 200,
-            consolidate_every: 0,
+            consolidate_every: 5,
             consolidate_steps: 60,
             track_steps: 0,
             newest_fraction: 0.8,
