@@ -96,6 +96,35 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     assert!(report["lost_frames"].as_array().is_some_and(Vec::is_empty), "{}", report["lost_frames"]);
 }
 
+/// A scan the method cannot follow (its frames shuffled, so the object jumps tens of degrees between
+/// neighbours) ends with the frames that lost track named, not a silent bad mesh.
+#[test]
+fn a_scan_that_cannot_be_tracked_is_diagnosed() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scan = can_scan_head(dir.path(), 20);
+    let order = [0, 10, 3, 17, 6, 13, 1, 19, 8, 15, 4, 11, 2, 18, 7, 14, 5, 12, 9, 16];
+    for folder in ["frames", "masks"] {
+        let from = scan.join(folder);
+        let to = dir.path().join(format!("shuffled_{folder}"));
+        std::fs::create_dir_all(&to).expect("mkdir");
+        for (new, old) in order.iter().enumerate() {
+            std::fs::rename(from.join(format!("{old:06}.png")), to.join(format!("{new:06}.png"))).expect("mv");
+        }
+        std::fs::remove_dir(&from).expect("rmdir");
+        std::fs::rename(&to, &from).expect("mv dir");
+    }
+    let out = dir.path().join("out");
+    let o = fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--preset", "fast", "--no-refine"]);
+    let err = stderr(&o);
+    assert!(err.contains("lost track"), "{err}");
+    let report: serde_json::Value = read_json(&out.join("report.json"));
+    let lost = report["lost_frames"].as_array().map_or(0, Vec::len);
+    assert!(lost >= 4, "only {lost} frames reported lost");
+    // More than a fifth lost: the command fails, and says why.
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    assert!(err.contains("the reconstruction failed"), "{err}");
+}
+
 #[test]
 fn reconstruct_rejects_bad_input_cleanly() {
     let dir = tempfile::tempdir().expect("tempdir");
