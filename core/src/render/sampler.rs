@@ -45,14 +45,23 @@ pub fn sample_ray(
     scratch.coarse_t.clear();
     scratch.coarse_sdf.clear();
     let step = config.step;
-    let mut t = t_near + rng.random::<f32>() * step;
-    while t < t_far {
+    if !(t_near.is_finite() && t_far.is_finite() && step > 0.0) {
+        return false;
+    }
+    // Counted steps, not `t += step`: far from the origin (a pose run away to a huge distance) an
+    // f32 `t` stops growing and the march would never end. A chord of the unit sphere is at most 2.
+    let jitter = rng.random::<f32>() * step;
+    let steps = (((t_far - t_near).min(2.0) / step).ceil() as usize).min(4096);
+    for i in 0..steps {
+        let t = t_near + jitter + i as f32 * step;
+        if t >= t_far {
+            break;
+        }
         let x = origin + dir * t;
         if occupancy.is_occupied(&x) {
             scratch.coarse_t.push(t);
             scratch.coarse_sdf.push(fields.sdf_at(&x));
         }
-        t += step;
     }
     let n = scratch.coarse_t.len();
     if n == 0 {
