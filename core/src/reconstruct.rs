@@ -108,6 +108,17 @@ fn fields_finite(trainer: &Trainer) -> bool {
     f.variance.is_finite() && f.mlp.params.iter().all(|v| v.is_finite())
 }
 
+/// Tells the caller which frames training skips (empty masks).
+pub(crate) fn warn_skipped(data: &TrainData, progress: &mut dyn FnMut(Progress)) {
+    if !data.skipped.is_empty() {
+        progress(Progress::Warning(format!(
+            "{} frame(s) with an empty mask are skipped: {:?}",
+            data.skipped.len(),
+            data.skipped
+        )));
+    }
+}
+
 /// Reconstructs the object of `scan` with its ground-truth poses held fixed.
 ///
 /// With `checkpoint`, the state is saved there every [`CHECKPOINT_EVERY_S`] seconds and when cancelled,
@@ -126,13 +137,7 @@ pub fn reconstruct_known_poses(
         .gt_poses()?
         .ok_or_else(|| ReconstructError::NoGroundTruthPoses { path: scan.root.join("gt/poses.json") })?;
     let data = TrainData::load(scan)?;
-    if !data.skipped.is_empty() {
-        progress(Progress::Warning(format!(
-            "{} frame(s) with an empty mask are skipped: {:?}",
-            data.skipped.len(),
-            data.skipped
-        )));
-    }
+    warn_skipped(&data, progress);
     let norm = data.normalisation(&poses)?;
     let frames: Vec<RayFrame> = poses.iter().map(|p| RayFrame::new(p, &norm)).collect();
     let skipped_frames = data.skipped.clone();

@@ -9,7 +9,7 @@ pub mod to_real;
 use crate::matching::MatchSet;
 use crate::mesh::TriMesh;
 use crate::pose_mlp::PoseMlpConfig;
-use crate::reconstruct::{PhaseTime, Progress, ReconstructError, extract_coloured_mesh};
+use crate::reconstruct::{PhaseTime, Progress, ReconstructError, extract_coloured_mesh, warn_skipped};
 use crate::scan::Scan;
 use crate::train::adam::Schedule;
 use crate::train::data::{Normalisation, RayFrame, TrainData};
@@ -70,14 +70,16 @@ pub struct PoseFreeConfig {
 
 impl Default for PoseFreeConfig {
     fn default() -> Self {
+        // Both phases start from the same grids; the refinement takes over the progressive fields.
+        let fields = crate::field::fields::FieldConfig {
+            sdf_res: 48,
+            colour_res: 48,
+            view_dependent: false,
+            ..Default::default()
+        };
         let train = TrainConfig {
             rays_per_step: 1024,
-            fields: crate::field::fields::FieldConfig {
-                sdf_res: 48,
-                colour_res: 48,
-                view_dependent: false,
-                ..Default::default()
-            },
+            fields,
             upsample: Vec::new(),
             warmup_steps: 10,
             // Measured on 40 frames of the can scan: 0.01 -> 0.2 cut the drift by a quarter.
@@ -86,12 +88,7 @@ impl Default for PoseFreeConfig {
         };
         let refine_train = TrainConfig {
             steps: 1200,
-            fields: crate::field::fields::FieldConfig {
-                sdf_res: 48,
-                colour_res: 48,
-                view_dependent: false,
-                ..Default::default()
-            },
+            fields,
             upsample: vec![(300, 96, 64), (700, 128, 96)],
             warmup_steps: 50,
             anneal_fraction: 0.0,
@@ -185,13 +182,7 @@ pub fn reconstruct_pose_free(
     let t0 = Instant::now();
     progress(Progress::Phase("loading"));
     let data = TrainData::load(scan)?;
-    if !data.skipped.is_empty() {
-        progress(Progress::Warning(format!(
-            "{} frame(s) with an empty mask are skipped: {:?}",
-            data.skipped.len(),
-            data.skipped
-        )));
-    }
+    warn_skipped(&data, progress);
     let n = data.frames.len();
     let width = data.camera.intrinsics.width as usize;
     let cameras: Vec<Option<RayCamera>> =

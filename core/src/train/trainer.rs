@@ -137,6 +137,8 @@ pub struct Trainer {
     poses: PoseModel,
     /// Per frame, raw camera ray direction -> ray-camera direction (virtual cameras); None: real.
     views: Option<Vec<nalgebra::Matrix3<f64>>>,
+    /// Their inverses (ray camera -> real camera), for projecting match-ray samples.
+    unview: Option<Vec<nalgebra::Matrix3<f64>>>,
     /// Which frames rays come from; None: all usable frames alike.
     pool: Option<RayPool>,
     matches: Arc<Vec<PairRays>>,
@@ -238,6 +240,7 @@ impl Trainer {
             lr_scale: 1.0,
             poses: PoseModel::Fixed,
             views: None,
+            unview: None,
             pool: None,
             matches: Arc::new(Vec::new()),
             phase_schedule: None,
@@ -284,14 +287,8 @@ impl Trainer {
             self.occupancy = Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band());
         }
         // Poses being optimised: rays come from the current poses.
-        let pose_ctx = self.current_poses_and_norm().map(|(poses, norm)| PoseContext {
-            poses,
-            norm,
-            unview: self
-                .views
-                .as_ref()
-                .map(|v| v.iter().map(|m| m.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity)).collect()),
-        });
+        let pose_ctx =
+            self.current_poses_and_norm().map(|(poses, norm)| PoseContext { poses, norm, unview: self.unview.clone() });
         if let Some(ctx) = &pose_ctx {
             self.frames = ctx.poses.iter().map(|p| RayFrame::new(p, &ctx.norm)).collect();
         }
@@ -335,7 +332,7 @@ impl Trainer {
         for w in &mut self.workers[used..] {
             w.reset();
         }
-        let stats = self.apply_gradients(inside, n, match_rays);
+        let stats = self.apply_gradients(inside, n);
         self.step += 1;
         stats
     }
@@ -373,6 +370,9 @@ impl Trainer {
     pub fn use_pose_mlp(&mut self, poses: MlpPoses, views: Option<Vec<nalgebra::Matrix3<f64>>>) {
         let n = poses.frames();
         self.poses = PoseModel::Mlp(Box::new(poses));
+        self.unview = views
+            .as_ref()
+            .map(|v| v.iter().map(|m| m.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity)).collect());
         self.views = views;
         for w in &mut self.workers {
             w.pose_grad = vec![[0.0; 6]; n];
@@ -546,7 +546,7 @@ impl Trainer {
             .collect()
     }
 
-    fn apply_gradients(&mut self, inside: usize, rays: usize, match_rays: usize) -> StepStats {
+    fn apply_gradients(&mut self, inside: usize, rays: usize) -> StepStats {
         let f = match self.phase_schedule {
             Some((origin, s)) => s.factor(self.step.saturating_sub(origin)),
             None => self.schedule().factor(self.step),
@@ -612,7 +612,6 @@ impl Trainer {
             _ => {}
         }
         let match_px = if master.match_rays > 0 { (master.match_px / master.match_rays as f64) as f32 } else { 0.0 };
-        let _ = match_rays;
         let colour_l1 = (master.colour_l1 / inside as f64) as f32;
         let mask_bce = (master.mask_bce / rays as f64) as f32;
         let eikonal = (master.eikonal / master.samples.max(1) as f64) as f32;
