@@ -1,6 +1,7 @@
 //! `fmov bench SCAN... --out DIR`: the paper's ablations (Tables 3-4) on each scan, with the
 //! known-pose row as the upper bound, printed as one table and written to DIR/bench.json.
 
+use crate::outputs::OutputArgs;
 use crate::pose_free::{MethodArgs, load_or_match, run_and_write};
 use crate::reconstruct::{PresetArg, pose_free_preset};
 use anyhow::{Context, Result, bail};
@@ -73,7 +74,10 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             let config = method.apply(pose_free_preset(args.preset));
             let dir = out.join(row);
             let t0 = Instant::now();
-            let outcome = run_and_write(&scan, &config, Some(&matches), &dir, &mut |_| {}, &cancel);
+            // Rows are compared by their metrics: no textures.
+            let output = OutputArgs { texture_size: 0, ..OutputArgs::default() };
+            let outcome = run_and_write(&scan, &config, Some(&matches), &dir, &output, &mut |_| {}, &cancel)
+                .map(|(result, _)| result);
             let wall_s = t0.elapsed().as_secs_f64();
             let entry = match outcome {
                 Ok(result) => {

@@ -39,6 +39,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         log_every: 0,
         config: None,
         method: Default::default(),
+        output: Default::default(),
     })?;
     if code != ExitCode::SUCCESS {
         return Ok(code);

@@ -4,8 +4,11 @@ mod bench;
 mod check;
 mod demo;
 mod eval;
+mod export;
+mod import;
 mod masks;
 mod matches;
+mod outputs;
 mod pose_free;
 mod reconstruct;
 mod synth;
@@ -40,6 +43,10 @@ enum Command {
     Matches(matches::Args),
     /// Run the paper's ablations (and the known-pose row) on scans and print the table.
     Bench(bench::Args),
+    /// Write a result's poses (and points) for other tools: nerfstudio / instant-ngp or COLMAP.
+    Export(export::Args),
+    /// Make a scan folder from a transforms.json dataset, a COLMAP model, an image folder or a video.
+    Import(import::Args),
     /// Score a result folder (poses.json + mesh) against a scan's ground truth; writes metrics.json.
     Eval(eval::Args),
 }
@@ -55,6 +62,8 @@ fn main() -> ExitCode {
         Command::Masks(args) => masks::run(&args),
         Command::Reconstruct(args) => reconstruct::run(&args),
         Command::Bench(args) => bench::run(&args),
+        Command::Export(args) => export::run(&args),
+        Command::Import(args) => import::run(&args),
     };
     match result {
         Ok(code) => code,

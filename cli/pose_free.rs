@@ -6,8 +6,11 @@ use fmov_core::matching::builtin::BuiltinMatcher;
 use fmov_core::matching::{MATCHES_FILE, MatchConfig, MatchSet, match_scan};
 use fmov_core::pose_free::cameras::CameraModel;
 use fmov_core::pose_free::{PoseFreeConfig, PoseFreeResult, reconstruct_pose_free};
-use fmov_core::reconstruct::Progress;
-use fmov_core::scan::{Scan, write_poses};
+use crate::outputs::{self, OutputArgs, Written};
+use fmov_core::mesh::TriMesh;
+use fmov_core::reconstruct::{Progress, texture_mesh};
+use fmov_core::scan::Scan;
+use fmov_core::train::data::Normalisation;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
@@ -98,9 +101,10 @@ pub fn run_and_write(
     config: &PoseFreeConfig,
     matches: Option<&MatchSet>,
     out: &Path,
+    output: &OutputArgs,
     on_progress: &mut dyn FnMut(Progress),
     cancel: &AtomicBool,
-) -> Result<PoseFreeResult> {
+) -> Result<(PoseFreeResult, Written)> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let loaded = match (config.match_loss, matches) {
         (false, _) | (true, Some(_)) => None,
@@ -108,15 +112,16 @@ pub fn run_and_write(
     };
     let matches = if config.match_loss { matches.or(loaded.as_ref()) } else { None };
     let result = reconstruct_pose_free(scan, config, matches, on_progress, cancel)?;
-    result.mesh.save(&out.join("mesh.ply"))?;
-    result.mesh.save(&out.join("mesh.obj"))?;
-    result.mesh.save(&out.join("mesh.glb"))?;
-    write_poses(&out.join("poses.json"), &result.poses)?;
+    let bake = |mesh: &TriMesh, size: u32| -> Result<TriMesh> {
+        // The pose-free fields live in the mesh's own (normalised) units.
+        Ok(texture_mesh(&result.fields, mesh, &Normalisation::IDENTITY, size)?)
+    };
+    let written = outputs::write(out, output, result.mesh.clone(), Some(&bake), result.poses.clone())?;
     let virtual_poses = serde_json::json!({
         "camera": config.camera,
         "note": "object (normalised units) -> ray camera; the ray camera is the frame's virtual camera (crop) or the real one",
         "frames": result.virtual_frames,
     });
     std::fs::write(out.join("virtual_poses.json"), serde_json::to_string_pretty(&virtual_poses)?)?;
-    Ok(result)
+    Ok((result, written))
 }

@@ -2,8 +2,9 @@
 
 use anyhow::{Context, Result};
 use fmov_core::pose_free::PoseFreeConfig;
-use fmov_core::reconstruct::{Preset, Progress, reconstruct_known_poses};
-use fmov_core::scan::{Scan, write_poses};
+use fmov_core::mesh::TriMesh;
+use fmov_core::reconstruct::{Preset, Progress, reconstruct_known_poses, texture_mesh};
+use fmov_core::scan::Scan;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -35,6 +36,8 @@ pub struct Args {
     pub(crate) poses: Option<PoseSource>,
     #[command(flatten)]
     pub(crate) method: crate::pose_free::MethodArgs,
+    #[command(flatten)]
+    pub(crate) output: crate::outputs::OutputArgs,
     #[arg(long, value_enum, default_value = "default")]
     pub(crate) preset: PresetArg,
     /// Worker threads (default: all cores).
@@ -106,10 +109,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let checkpoint = args.out.join("checkpoint.bin");
     let result = reconstruct_known_poses(&scan, config.clone(), Some(&checkpoint), &mut on_progress, &cancel)?;
     bar.finish_and_clear();
-    result.mesh.save(&args.out.join("mesh.ply"))?;
-    result.mesh.save(&args.out.join("mesh.obj"))?;
-    result.mesh.save(&args.out.join("mesh.glb"))?;
-    write_poses(&args.out.join("poses.json"), &result.poses)?;
+    let bake = |mesh: &TriMesh, size: u32| Ok(texture_mesh(&result.fields, mesh, &result.normalisation, size)?);
+    let written = crate::outputs::write(&args.out, &args.output, result.mesh.clone(), Some(&bake), result.poses.clone())?;
     let wall_s = start.elapsed().as_secs_f64();
     let report = serde_json::json!({
         "preset": format!("{:?}", args.preset).to_lowercase(),
@@ -123,6 +124,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         "skipped_frames": result.skipped_frames,
         "normalisation": result.normalisation,
         "mesh": {"vertices": result.mesh.positions.len(), "triangles": result.mesh.triangles.len()},
+        "unit": written.unit,
+        "scale_applied": written.scale,
+        "textured_mesh": written.textured,
     });
     std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
     println!(
@@ -203,7 +207,8 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
         }
         Progress::Warning(w) => bar.suspend(|| eprintln!("{w}")),
     };
-    let result = crate::pose_free::run_and_write(scan, &config, None, &args.out, &mut on_progress, &cancel)?;
+    let (result, written) =
+        crate::pose_free::run_and_write(scan, &config, None, &args.out, &args.output, &mut on_progress, &cancel)?;
     bar.finish_and_clear();
     let wall_s = start.elapsed().as_secs_f64();
     let lost = result.lost_frames();
@@ -222,6 +227,9 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
         "lost_frames": lost,
         "frames": result.frames,
         "mesh": {"vertices": result.mesh.positions.len(), "triangles": result.mesh.triangles.len()},
+        "unit": written.unit,
+        "scale_applied": written.scale,
+        "textured_mesh": written.textured,
     });
     std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
     let phases: Vec<String> = result.phases.iter().map(|p| format!("{} {:.0} s", p.phase, p.wall_s)).collect();

@@ -1,8 +1,9 @@
 //! The reconstruction driver: scan -> training -> mesh + poses, emitting progress messages, checking
 //! a cancel flag between steps. The CLI and the studio both run it.
 
-use crate::field::fields::EvalScratch;
-use crate::mesh::TriMesh;
+use crate::field::fields::{EvalScratch, Fields};
+use crate::mesh::atlas::{self, AtlasError};
+use crate::mesh::{LengthUnit, TriMesh, bake};
 use crate::mesh::extract::{extract_surface, remove_floaters};
 use crate::scan::{Scan, ScanError};
 use crate::train::checkpoint;
@@ -86,6 +87,15 @@ pub struct Reconstruction {
     pub phases: Vec<PhaseTime>,
     pub samples_per_second: f64,
     pub skipped_frames: Vec<usize>,
+    /// The trained fields (unit sphere = `normalisation`), for baking a texture or re-meshing.
+    pub fields: Fields,
+}
+
+impl Reconstruction {
+    /// The mesh UV-unwrapped with the colour field baked into a `size` x `size` texture.
+    pub fn textured_mesh(&self, size: u32) -> Result<TriMesh, AtlasError> {
+        texture_mesh(&self.fields, &self.mesh, &self.normalisation, size)
+    }
 }
 
 const SNAPSHOT_EVERY: usize = 100;
@@ -214,7 +224,8 @@ pub fn reconstruct_known_poses(
 
     progress(Progress::Phase("meshing"));
     let t2 = Instant::now();
-    let mesh = extract_coloured_mesh(&trainer, &norm)?;
+    let mut mesh = extract_coloured_mesh(&trainer, &norm)?;
+    mesh.unit = Some(LengthUnit::Metre); // the ground-truth poses are metric (scan format)
     phases.push(PhaseTime { phase: "meshing", wall_s: t2.elapsed().as_secs_f64() });
     Ok(Reconstruction {
         mesh,
@@ -224,6 +235,7 @@ pub fn reconstruct_known_poses(
         phases,
         samples_per_second: samples as f64 / train_s.max(1e-9),
         skipped_frames,
+        fields: trainer.fields,
     })
 }
 
@@ -236,17 +248,37 @@ pub(crate) fn extract_coloured_mesh(trainer: &Trainer, norm: &Normalisation) -> 
         return Err(ReconstructError::NoSurface);
     }
     let mut scratch = EvalScratch::new(fields);
-    let colors = mesh
-        .positions
-        .iter()
-        .map(|p| {
-            let x: Vector3<f32> = p.coords.cast();
-            let g = fields.sdf.gradient(&fields.sdf.cell(&x), 0);
-            let view = -g / g.norm().max(1e-6);
-            let e = fields.eval(&x, &view, &mut scratch);
-            e.rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)
-        })
-        .collect();
+    let colors = mesh.positions.iter().map(|p| to_u8(surface_colour(fields, p, &mut scratch))).collect();
     mesh.colors = Some(colors);
     Ok(mesh.transformed(|p| norm.from_unit(&Point3::from(p.coords))))
+}
+
+/// The colour field at a surface point (unit coordinates), seen along the SDF normal: view-independent,
+/// the colour both the vertex colours and the baked texture use.
+fn surface_colour(fields: &Fields, p: &Point3<f64>, scratch: &mut EvalScratch) -> [f32; 3] {
+    let x: Vector3<f32> = p.coords.cast();
+    let g = fields.sdf.gradient(&fields.sdf.cell(&x), 0);
+    let view = -g / g.norm().max(1e-6);
+    fields.eval(&x, &view, scratch).rgb
+}
+
+fn to_u8(rgb: [f32; 3]) -> [u8; 3] {
+    rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)
+}
+
+/// A UV-unwrapped copy of `mesh` (in the units `norm` maps from the fields' unit sphere) with the colour
+/// field baked into a `size` x `size` texture; its vertex colours are kept.
+pub fn texture_mesh(fields: &Fields, mesh: &TriMesh, norm: &Normalisation, size: u32) -> Result<TriMesh, AtlasError> {
+    let padding = (size / 256).clamp(2, 8);
+    let atlas = atlas::unwrap(mesh, size, padding)?;
+    let mut textured = bake::bake(
+        &atlas,
+        padding,
+        || EvalScratch::new(fields),
+        |scratch, p| surface_colour(fields, &norm.to_unit(p), scratch),
+    );
+    textured.colors =
+        mesh.colors.as_ref().map(|c| atlas.source_vertex.iter().map(|&v| c[v as usize]).collect());
+    textured.unit = mesh.unit;
+    Ok(textured)
 }

@@ -1,5 +1,7 @@
 //! Triangle meshes: the in-memory form, surface sampling, and reading/writing OBJ, PLY and glTF/GLB.
 
+pub mod atlas;
+pub mod bake;
 pub mod extract;
 mod glb;
 mod gltf_io;
@@ -35,6 +37,24 @@ pub enum MeshError {
     Texture { path: PathBuf, texture: PathBuf, reason: String },
 }
 
+/// The length unit of a result's coordinates, stated in its files' metadata. A monocular reconstruction
+/// without a known object size has an arbitrary scale.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LengthUnit {
+    Metre,
+    Arbitrary,
+}
+
+impl LengthUnit {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Metre => "metre",
+            Self::Arbitrary => "arbitrary",
+        }
+    }
+}
+
 /// An RGB texture shared between meshes (cheap to clone).
 pub type Texture = Arc<image::RgbImage>;
 
@@ -48,6 +68,8 @@ pub struct TriMesh {
     pub uvs: Option<Vec<[f32; 2]>>,
     pub colors: Option<Vec<[u8; 3]>>,
     pub texture: Option<Texture>,
+    /// Written into the files' metadata when set (GLB asset extras, PLY/OBJ comments).
+    pub unit: Option<LengthUnit>,
 }
 
 impl TriMesh {
@@ -256,6 +278,28 @@ pub(crate) mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn textured_obj_and_glb_round_trip() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let atlas = atlas::unwrap(&cube(), 64, 2).expect("atlas");
+        let mesh = bake::bake(&atlas, 2, || (), |_, p| [(p.x + 0.5) as f32, (p.y + 0.5) as f32, 0.25]);
+        for name in ["t.obj", "t.glb"] {
+            let path = dir.path().join(name);
+            mesh.save(&path).expect("write");
+            let back = TriMesh::load(&path).expect("read");
+            let (uvs, back_uvs) = (mesh.uvs.as_ref().expect("uvs"), back.uvs.as_ref().expect("uvs back"));
+            assert_eq!(back.texture.as_deref(), mesh.texture.as_deref(), "{name}: texture");
+            for (tb, tm) in back.triangles.iter().zip(&mesh.triangles) {
+                for (&ib, &im) in tb.iter().zip(tm) {
+                    assert!((back.positions[ib as usize] - mesh.positions[im as usize]).norm() < 1e-6, "{name}");
+                    let (a, b) = (back_uvs[ib as usize], uvs[im as usize]);
+                    assert!((a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6, "{name}: uv {a:?} {b:?}");
+                }
+            }
+        }
+        assert!(dir.path().join("t.mtl").is_file() && dir.path().join("t.png").is_file());
     }
 
     /// `assets/fixtures/gltf/box.glb` (made by trimesh, see the script beside it): an 8 x 6 x 4 cm box

@@ -67,12 +67,37 @@ pub(super) fn read_obj(path: &Path) -> Result<TriMesh, MeshError> {
     Ok(mesh)
 }
 
-/// Writes positions (and vertex colours, as the common `v x y z r g b` extension) and faces.
+/// Writes positions (and vertex colours, as the common `v x y z r g b` extension) and faces; a mesh
+/// with uvs and a texture also gets `vt` lines and, beside the file, `STEM.mtl` and `STEM.png`.
 pub fn write_obj(mesh: &TriMesh, path: &Path) -> Result<(), MeshError> {
+    let textured = match (&mesh.uvs, &mesh.texture) {
+        (Some(uvs), Some(texture)) => Some((uvs, texture)),
+        _ => None,
+    };
+    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("mesh").to_string();
+    if let Some((_, texture)) = textured {
+        let png = path.with_file_name(format!("{stem}.png"));
+        texture.save(&png).map_err(|e| MeshError::Texture {
+            path: path.to_path_buf(),
+            texture: png.clone(),
+            reason: e.to_string(),
+        })?;
+        let mtl = path.with_file_name(format!("{stem}.mtl"));
+        let text = format!(
+            "# written by fmov\nnewmtl fmov\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {stem}.png\n"
+        );
+        std::fs::write(&mtl, text).map_err(io_error(&mtl))?;
+    }
     let file = std::fs::File::create(path).map_err(io_error(path))?;
     let mut w = BufWriter::new(file);
     let write = |w: &mut BufWriter<std::fs::File>| -> std::io::Result<()> {
         writeln!(w, "# written by fmov")?;
+        if let Some(unit) = mesh.unit {
+            writeln!(w, "# unit: {}", unit.as_str())?;
+        }
+        if textured.is_some() {
+            writeln!(w, "mtllib {stem}.mtl")?;
+        }
         for (i, p) in mesh.positions.iter().enumerate() {
             match &mesh.colors {
                 Some(colors) => {
@@ -91,8 +116,20 @@ pub fn write_obj(mesh: &TriMesh, path: &Path) -> Result<(), MeshError> {
                 None => writeln!(w, "v {} {} {}", p.x, p.y, p.z)?,
             }
         }
+        if let Some((uvs, _)) = textured {
+            // OBJ's v grows upwards, ours (glTF's) downwards.
+            for uv in uvs {
+                writeln!(w, "vt {} {}", uv[0], 1.0 - uv[1])?;
+            }
+            writeln!(w, "usemtl fmov")?;
+        }
         for t in &mesh.triangles {
-            writeln!(w, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1)?;
+            let [a, b, c] = t.map(|i| i + 1);
+            if textured.is_some() {
+                writeln!(w, "f {a}/{a} {b}/{b} {c}/{c}")?;
+            } else {
+                writeln!(w, "f {a} {b} {c}")?;
+            }
         }
         w.flush()
     };

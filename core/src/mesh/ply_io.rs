@@ -93,6 +93,9 @@ pub fn write_ply(mesh: &TriMesh, path: &Path) -> Result<(), MeshError> {
     let mut w = BufWriter::new(file);
     let write = |w: &mut BufWriter<std::fs::File>| -> std::io::Result<()> {
         writeln!(w, "ply\nformat binary_little_endian 1.0\ncomment written by fmov")?;
+        if let Some(unit) = mesh.unit {
+            writeln!(w, "comment unit {}", unit.as_str())?;
+        }
         writeln!(w, "element vertex {}", mesh.positions.len())?;
         writeln!(w, "property float x\nproperty float y\nproperty float z")?;
         if mesh.colors.is_some() {

@@ -7,9 +7,11 @@ pub mod diagnose;
 pub mod to_real;
 
 use crate::matching::MatchSet;
-use crate::mesh::TriMesh;
+use crate::mesh::{LengthUnit, TriMesh};
 use crate::pose_mlp::PoseMlpConfig;
-use crate::reconstruct::{PhaseTime, Progress, ReconstructError, extract_coloured_mesh, warn_skipped};
+use crate::field::fields::Fields;
+use crate::mesh::atlas::AtlasError;
+use crate::reconstruct::{PhaseTime, Progress, ReconstructError, extract_coloured_mesh, texture_mesh, warn_skipped};
 use crate::scan::Scan;
 use crate::train::adam::Schedule;
 use crate::train::data::{Normalisation, RayFrame, TrainData};
@@ -158,15 +160,22 @@ pub struct PoseFreeResult {
     pub samples_per_second: f64,
     pub skipped_frames: Vec<usize>,
     pub matches_used: usize,
+    /// The trained fields (the mesh's units), for baking a texture or re-meshing.
+    pub fields: Fields,
 }
 
 impl PoseFreeResult {
     pub fn lost_frames(&self) -> Vec<usize> {
         self.frames.iter().filter(|f| f.lost).map(|f| f.frame).collect()
     }
+
+    /// The mesh UV-unwrapped with the colour field baked into a `size` x `size` texture.
+    pub fn textured_mesh(&self, size: u32) -> Result<TriMesh, AtlasError> {
+        texture_mesh(&self.fields, &self.mesh, &IDENTITY, size)
+    }
 }
 
-const IDENTITY: Normalisation = Normalisation { centre: [0.0; 3], scale: 1.0 };
+const IDENTITY: Normalisation = Normalisation::IDENTITY;
 const MAX_ROLLBACKS: usize = 3;
 
 /// Reconstructs the object of `scan` and its pose in every frame from the masks (and `matches`, when
@@ -359,7 +368,9 @@ pub fn reconstruct_pose_free(
 
     progress(Progress::Phase("meshing"));
     let t4 = Instant::now();
-    let mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
+    let mut mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
+    mesh.unit = Some(LengthUnit::Arbitrary); // monocular: the scale is unknown
+
     let check_points = mesh.sample_surface(8000, &mut rng);
     let frames: Vec<FrameReport> = (0..n)
         .map(|f| {
@@ -383,6 +394,7 @@ pub fn reconstruct_pose_free(
         samples_per_second: samples as f64 / train_s.max(1e-9),
         skipped_frames,
         matches_used,
+        fields: final_trainer.fields,
     })
 }
 

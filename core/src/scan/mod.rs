@@ -14,7 +14,7 @@ mod writer;
 
 pub use camera_file::{read_camera, write_camera};
 pub use error::ScanError;
-pub use poses::{read_complete_poses, read_poses, write_poses};
+pub use poses::{read_complete_poses, read_poses, read_poses_unit, write_poses, write_poses_in};
 pub use validate::{FrameReport, ScanReport};
 pub use writer::ScanWriter;
 

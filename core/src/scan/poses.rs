@@ -2,6 +2,7 @@
 
 use super::ScanError;
 use crate::geometry::{isometry_from_matrix, isometry_to_rows, matrix_from_rows};
+use crate::mesh::LengthUnit;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -9,6 +10,9 @@ use std::path::Path;
 #[derive(Debug, Serialize, Deserialize)]
 struct PosesFile {
     object_to_camera: Vec<Option<[[f64; 4]; 4]>>,
+    /// The translations' unit; absent in scans (metres by the format) and older results.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    unit: Option<LengthUnit>,
 }
 
 /// Reads a poses file. Rows must form rigid motions (rotation + translation, any translation scale).
@@ -56,7 +60,21 @@ pub fn read_complete_poses(path: &Path, frames: usize) -> Result<Vec<Isometry3<f
 }
 
 pub fn write_poses(path: &Path, poses: &[Option<Isometry3<f64>>]) -> Result<(), ScanError> {
-    let file = PosesFile { object_to_camera: poses.iter().map(|p| p.as_ref().map(isometry_to_rows)).collect() };
+    write_poses_in(path, poses, None)
+}
+
+/// The unit stated in a poses file (`"unit"`), if any.
+pub fn read_poses_unit(path: &Path) -> Result<Option<LengthUnit>, ScanError> {
+    let text = std::fs::read_to_string(path).map_err(ScanError::io(path))?;
+    let file: PosesFile = serde_json::from_str(&text)
+        .map_err(|e| ScanError::InvalidPoses { path: path.to_path_buf(), reason: e.to_string() })?;
+    Ok(file.unit)
+}
+
+/// Writes poses stating their translations' `unit` (a result: metres, or arbitrary without a known size).
+pub fn write_poses_in(path: &Path, poses: &[Option<Isometry3<f64>>], unit: Option<LengthUnit>) -> Result<(), ScanError> {
+    let file =
+        PosesFile { object_to_camera: poses.iter().map(|p| p.as_ref().map(isometry_to_rows)).collect(), unit };
     let text = serde_json::to_string_pretty(&file)
         .map_err(|e| ScanError::InvalidPoses { path: path.to_path_buf(), reason: e.to_string() })?;
     std::fs::write(path, text).map_err(ScanError::io(path))

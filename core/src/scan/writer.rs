@@ -69,6 +69,14 @@ impl ScanWriter {
         save_png(&self.mask_path(index), mask)
     }
 
+    /// Writes `gt/poses.json` alone (imports: poses from another tool, no mesh).
+    pub fn write_gt_poses(&self, poses: &[Isometry3<f64>]) -> Result<(), ScanError> {
+        let dir = self.root.join("gt");
+        std::fs::create_dir_all(&dir).map_err(ScanError::io(&dir))?;
+        let poses: Vec<_> = poses.iter().copied().map(Some).collect();
+        write_poses(&dir.join("poses.json"), &poses)
+    }
+
     pub fn write_gt(&self, poses: &[Isometry3<f64>], mesh: &TriMesh) -> Result<(), ScanError> {
         let dir = self.root.join("gt");
         std::fs::create_dir_all(&dir).map_err(ScanError::io(&dir))?;

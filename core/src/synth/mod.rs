@@ -8,7 +8,7 @@ mod background;
 pub mod motion;
 pub mod occluder;
 pub mod raster;
-mod texture;
+pub mod texture;
 
 use crate::camera::{Camera, Intrinsics};
 use crate::mesh::TriMesh;

@@ -46,6 +46,9 @@ pub struct Normalisation {
 }
 
 impl Normalisation {
+    /// Coordinates already in the fields' unit sphere (the pose-free results).
+    pub const IDENTITY: Self = Self { centre: [0.0; 3], scale: 1.0 };
+
     pub fn to_unit(&self, p: &Point3<f64>) -> Point3<f64> {
         Point3::from((p.coords - Vector3::from(self.centre)) / self.scale)
     }
