@@ -80,10 +80,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         bail!("{}: no such file or folder", args.source.display());
     }
     let kind = if args.format == Kind::Auto { detect(&args.source) } else { args.format };
-    let source = CameraSource {
-        camera: args.camera.as_deref().map(read_camera).transpose()?,
-        fov_deg: args.fov,
-    };
+    let source = CameraSource { camera: args.camera.as_deref().map(read_camera).transpose()?, fov_deg: args.fov };
     let selection = FrameSelection { every: args.every.max(1), max_frames: args.max_frames };
     let summary = match kind {
         Kind::Nerfstudio => {

@@ -51,7 +51,12 @@ impl ScaleArgs {
 
     /// Scales `mesh` (and `others`, e.g. its textured twin) and `poses` to metres when a size is given;
     /// returns the factor applied (1 without a size).
-    pub fn apply(&self, mesh: &mut TriMesh, others: &mut [&mut TriMesh], poses: &mut [Option<Isometry3<f64>>]) -> Result<f64> {
+    pub fn apply(
+        &self,
+        mesh: &mut TriMesh,
+        others: &mut [&mut TriMesh],
+        poses: &mut [Option<Isometry3<f64>>],
+    ) -> Result<f64> {
         let Some(size) = self.object_size()? else { return Ok(1.0) };
         let s = scale_to_metres(mesh, &size).context("--object-size")?;
         apply_scale(s, mesh, poses);
@@ -88,13 +93,16 @@ pub struct TexturedInfo {
     pub wall_s: f64,
 }
 
+/// Makes the textured twin of a mesh at a texture size (the fields and frames of one result).
+pub type Baker<'a> = dyn Fn(&TriMesh, u32) -> Result<TriMesh> + 'a;
+
 /// Writes OUT/mesh.{ply,obj,glb}, OUT/mesh_textured.{glb,obj,mtl,png} (when `bake` is given and the
 /// texture size is not 0) and OUT/poses.json, scaled to metres when the user gave a size.
 pub fn write(
     out: &Path,
     args: &OutputArgs,
     mut mesh: TriMesh,
-    bake: Option<&dyn Fn(&TriMesh, u32) -> Result<TriMesh>>,
+    bake: Option<&Baker>,
     mut poses: Vec<Option<Isometry3<f64>>>,
 ) -> Result<Written> {
     let t0 = std::time::Instant::now();

@@ -1,15 +1,16 @@
 //! `fmov reconstruct SCAN --out OUT` without `--poses`: the pose-free method, with the paper's
 //! ablation switches.
 
+use crate::outputs::{self, OutputArgs, Written};
 use anyhow::{Context, Result};
 use fmov_core::matching::builtin::BuiltinMatcher;
 use fmov_core::matching::{MATCHES_FILE, MatchConfig, MatchSet, match_scan};
+use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::cameras::CameraModel;
 use fmov_core::pose_free::{PoseFreeConfig, PoseFreeResult, reconstruct_pose_free};
-use crate::outputs::{self, OutputArgs, Written};
-use fmov_core::mesh::TriMesh;
-use fmov_core::reconstruct::{Progress, texture_mesh};
+use fmov_core::reconstruct::Progress;
 use fmov_core::scan::Scan;
+use fmov_core::texturing::{PhotoFrames, texture_mesh};
 use fmov_core::train::data::Normalisation;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
@@ -114,7 +115,8 @@ pub fn run_and_write(
     let result = reconstruct_pose_free(scan, config, matches, on_progress, cancel)?;
     let bake = |mesh: &TriMesh, size: u32| -> Result<TriMesh> {
         // The pose-free fields live in the mesh's own (normalised) units.
-        Ok(texture_mesh(&result.fields, mesh, &Normalisation::IDENTITY, size)?)
+        let frames = PhotoFrames { scan, poses: &result.poses };
+        Ok(texture_mesh(&result.fields, mesh, &Normalisation::IDENTITY, size, Some(&frames))?)
     };
     let written = outputs::write(out, output, result.mesh.clone(), Some(&bake), result.poses.clone())?;
     let virtual_poses = serde_json::json!({

@@ -1,10 +1,11 @@
 //! `fmov reconstruct SCAN --out OUT --poses gt`
 
 use anyhow::{Context, Result};
-use fmov_core::pose_free::PoseFreeConfig;
 use fmov_core::mesh::TriMesh;
-use fmov_core::reconstruct::{Preset, Progress, reconstruct_known_poses, texture_mesh};
+use fmov_core::pose_free::PoseFreeConfig;
+use fmov_core::reconstruct::{Preset, Progress, reconstruct_known_poses};
 use fmov_core::scan::Scan;
+use fmov_core::texturing::{PhotoFrames, texture_mesh};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -109,8 +110,11 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let checkpoint = args.out.join("checkpoint.bin");
     let result = reconstruct_known_poses(&scan, config.clone(), Some(&checkpoint), &mut on_progress, &cancel)?;
     bar.finish_and_clear();
-    let bake = |mesh: &TriMesh, size: u32| Ok(texture_mesh(&result.fields, mesh, &result.normalisation, size)?);
-    let written = crate::outputs::write(&args.out, &args.output, result.mesh.clone(), Some(&bake), result.poses.clone())?;
+    let frames = PhotoFrames { scan: &scan, poses: &result.poses };
+    let bake =
+        |mesh: &TriMesh, size: u32| Ok(texture_mesh(&result.fields, mesh, &result.normalisation, size, Some(&frames))?);
+    let written =
+        crate::outputs::write(&args.out, &args.output, result.mesh.clone(), Some(&bake), result.poses.clone())?;
     let wall_s = start.elapsed().as_secs_f64();
     let report = serde_json::json!({
         "preset": format!("{:?}", args.preset).to_lowercase(),

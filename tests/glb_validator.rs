@@ -16,18 +16,36 @@ fn reconstructed_glb_passes_the_khronos_validator() {
     let scan = tmp.path().join("scan");
     synth_mustard(&scan, &["--frames", "12", "--width", "160", "--height", "120", "--focal", "154"]);
     let out = tmp.path().join("out");
-    let o = fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--poses", "gt", "--steps", "150"]);
+    let o = fmov(&[
+        "reconstruct",
+        path_str(&scan),
+        "--out",
+        path_str(&out),
+        "--poses",
+        "gt",
+        "--steps",
+        "150",
+        "--texture-size",
+        "256",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tools/validate_gltf.mjs");
-    let run = std::process::Command::new("node")
-        .arg(&script)
-        .arg(out.join("mesh.glb"))
-        .env("GLTF_VALIDATOR_DIR", &dir)
-        .current_dir(&dir)
-        .output()
-        .expect("node runs");
-    let report = String::from_utf8_lossy(&run.stdout);
-    println!("{report}");
-    assert!(run.status.success(), "validator found errors: {report} {}", String::from_utf8_lossy(&run.stderr));
-    assert!(report.contains("\"errors\": 0"), "{report}");
+    // The vertex-coloured mesh and the textured one (TEXCOORD_0 + an embedded PNG).
+    for name in ["mesh.glb", "mesh_textured.glb"] {
+        let run = std::process::Command::new("node")
+            .arg(&script)
+            .arg(out.join(name))
+            .env("GLTF_VALIDATOR_DIR", &dir)
+            .current_dir(&dir)
+            .output()
+            .expect("node runs");
+        let report = String::from_utf8_lossy(&run.stdout);
+        println!("{name}: {report}");
+        assert!(
+            run.status.success(),
+            "{name}: validator found errors: {report} {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        assert!(report.contains("\"errors\": 0"), "{name}: {report}");
+    }
 }

@@ -64,9 +64,14 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     let dir = tempfile::tempdir().expect("tempdir");
     let scan = can_scan_head(dir.path(), 40);
     let out = dir.path().join("out");
-    let o = fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--preset", "fast"]);
+    // The can's real size (its longest side) makes the result metric.
+    let gt_mesh = fmov_core::mesh::TriMesh::load(&scan.join("gt/mesh.ply")).expect("gt mesh");
+    let (lo, hi) = gt_mesh.bounds();
+    let size_mm = format!("{:.3}", 1000.0 * (hi - lo).amax());
+    let o =
+        fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--preset", "fast", "--object-size", &size_mm]);
     assert!(o.status.success(), "{}", stderr(&o));
-    for f in ["mesh.glb", "mesh.ply", "poses.json", "virtual_poses.json", "report.json"] {
+    for f in ["mesh.glb", "mesh.ply", "mesh_textured.glb", "poses.json", "virtual_poses.json", "report.json"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     assert!(out.join("matches.json").is_file(), "the matches are computed and kept with the result");
@@ -94,6 +99,13 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     println!("auc_ate {auc:.2}, rpe_r {rpe_r:.2} deg, hd_rmse {hd:.2} mm");
     assert!(auc > AUC_MIN && rpe_r < RPE_R_MAX && hd < HD_MAX, "auc {auc}, rpe_r {rpe_r}, hd {hd}");
     assert!(report["lost_frames"].as_array().is_some_and(Vec::is_empty), "{}", report["lost_frames"]);
+    assert_eq!(report["unit"], "metre");
+    assert_eq!(read_json(&out.join("poses.json"))["unit"], "metre");
+    let mesh = fmov_core::mesh::TriMesh::load(&out.join("mesh.ply")).expect("mesh");
+    let (lo, hi) = mesh.bounds();
+    let longest_mm = 1000.0 * (hi - lo).amax();
+    let wanted: f64 = size_mm.parse().expect("number");
+    assert!((longest_mm - wanted).abs() < 1e-3, "mesh longest side {longest_mm} mm, asked for {wanted} mm");
 }
 
 /// A scan the method cannot follow (its frames shuffled, so the object jumps tens of degrees between
@@ -120,6 +132,9 @@ fn a_scan_that_cannot_be_tracked_is_diagnosed() {
     let report: serde_json::Value = read_json(&out.join("report.json"));
     let lost = report["lost_frames"].as_array().map_or(0, Vec::len);
     assert!(lost >= 4, "only {lost} frames reported lost");
+    // Without --object-size a monocular result has no scale, and its files say so.
+    assert_eq!(report["unit"], "arbitrary");
+    assert_eq!(read_json(&out.join("poses.json"))["unit"], "arbitrary");
     // More than a fifth lost: the command fails, and says why.
     assert_eq!(o.status.code(), Some(3), "{err}");
     assert!(err.contains("the reconstruction failed"), "{err}");

@@ -101,6 +101,9 @@ mod tests {
         let same = ObjectSize::Between { a: Point3::origin(), b: Point3::origin(), mm: 10.0 };
         assert!(matches!(scale_to_metres(&mesh, &same), Err(ScaleError::CoincidentPoints(_))));
         assert_eq!(scale_to_metres(&mesh, &ObjectSize::LongestSide { mm: -3.0 }), Err(ScaleError::NotPositive(-3.0)));
-        assert_eq!(scale_to_metres(&TriMesh::default(), &ObjectSize::LongestSide { mm: 3.0 }), Err(ScaleError::EmptyMesh));
+        assert_eq!(
+            scale_to_metres(&TriMesh::default(), &ObjectSize::LongestSide { mm: 3.0 }),
+            Err(ScaleError::EmptyMesh)
+        );
     }
 }

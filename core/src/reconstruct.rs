@@ -2,9 +2,8 @@
 //! a cancel flag between steps. The CLI and the studio both run it.
 
 use crate::field::fields::{EvalScratch, Fields};
-use crate::mesh::atlas::{self, AtlasError};
-use crate::mesh::{LengthUnit, TriMesh, bake};
 use crate::mesh::extract::{extract_surface, remove_floaters};
+use crate::mesh::{LengthUnit, TriMesh};
 use crate::scan::{Scan, ScanError};
 use crate::train::checkpoint;
 use crate::train::data::{DataError, Normalisation, RayFrame, TrainData};
@@ -89,13 +88,6 @@ pub struct Reconstruction {
     pub skipped_frames: Vec<usize>,
     /// The trained fields (unit sphere = `normalisation`), for baking a texture or re-meshing.
     pub fields: Fields,
-}
-
-impl Reconstruction {
-    /// The mesh UV-unwrapped with the colour field baked into a `size` x `size` texture.
-    pub fn textured_mesh(&self, size: u32) -> Result<TriMesh, AtlasError> {
-        texture_mesh(&self.fields, &self.mesh, &self.normalisation, size)
-    }
 }
 
 const SNAPSHOT_EVERY: usize = 100;
@@ -255,7 +247,7 @@ pub(crate) fn extract_coloured_mesh(trainer: &Trainer, norm: &Normalisation) -> 
 
 /// The colour field at a surface point (unit coordinates), seen along the SDF normal: view-independent,
 /// the colour both the vertex colours and the baked texture use.
-fn surface_colour(fields: &Fields, p: &Point3<f64>, scratch: &mut EvalScratch) -> [f32; 3] {
+pub(crate) fn surface_colour(fields: &Fields, p: &Point3<f64>, scratch: &mut EvalScratch) -> [f32; 3] {
     let x: Vector3<f32> = p.coords.cast();
     let g = fields.sdf.gradient(&fields.sdf.cell(&x), 0);
     let view = -g / g.norm().max(1e-6);
@@ -264,21 +256,4 @@ fn surface_colour(fields: &Fields, p: &Point3<f64>, scratch: &mut EvalScratch) -
 
 fn to_u8(rgb: [f32; 3]) -> [u8; 3] {
     rgb.map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)
-}
-
-/// A UV-unwrapped copy of `mesh` (in the units `norm` maps from the fields' unit sphere) with the colour
-/// field baked into a `size` x `size` texture; its vertex colours are kept.
-pub fn texture_mesh(fields: &Fields, mesh: &TriMesh, norm: &Normalisation, size: u32) -> Result<TriMesh, AtlasError> {
-    let padding = (size / 256).clamp(2, 8);
-    let atlas = atlas::unwrap(mesh, size, padding)?;
-    let mut textured = bake::bake(
-        &atlas,
-        padding,
-        || EvalScratch::new(fields),
-        |scratch, p| surface_colour(fields, &norm.to_unit(p), scratch),
-    );
-    textured.colors =
-        mesh.colors.as_ref().map(|c| atlas.source_vertex.iter().map(|&v| c[v as usize]).collect());
-    textured.unit = mesh.unit;
-    Ok(textured)
 }

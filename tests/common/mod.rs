@@ -53,3 +53,35 @@ pub fn read_json(path: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
+
+/// The Python with trimesh and pycolmap that `.ci/run` sets up (`FMOV_PYTHON`). Outside CI a missing
+/// one skips the check with a message; in CI (`CI` set) it is an error, so the check always runs there.
+pub fn reference_python() -> Option<PathBuf> {
+    match std::env::var_os("FMOV_PYTHON") {
+        Some(p) => Some(PathBuf::from(p)),
+        None if std::env::var_os("CI").is_some() => panic!("FMOV_PYTHON is not set in CI (see .ci/run)"),
+        None => {
+            eprintln!("FMOV_PYTHON is not set: skipping the trimesh / pycolmap check (see .ci/run to set it up)");
+            None
+        }
+    }
+}
+
+/// Runs `python tests/tools/SCRIPT args...`, which must succeed; returns its stdout.
+pub fn run_python_check(python: &Path, script: &str, args: &[&str]) -> String {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/tools").join(script);
+    let o = std::process::Command::new(python).arg(&path).args(args).output().expect("python runs");
+    let out = stdout(&o);
+    assert!(o.status.success(), "{script} failed: {out} {}", stderr(&o));
+    out
+}
+
+/// Whether the `ffmpeg` program runs; in CI it must.
+pub fn ffmpeg_available() -> bool {
+    let ok = std::process::Command::new("ffmpeg").arg("-version").output().is_ok_and(|o| o.status.success());
+    if !ok {
+        assert!(std::env::var_os("CI").is_none(), "ffmpeg is not installed in CI (see .ci/run)");
+        eprintln!("ffmpeg is not installed: skipping the video checks (apt-get install ffmpeg)");
+    }
+    ok
+}

@@ -114,17 +114,16 @@ pub fn write_colmap(
         points.push('\n');
     }
 
-    let mut images = header + "# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n# POINTS2D[] as (X, Y, POINT3D_ID)\n";
+    let mut images =
+        header + "# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n# POINTS2D[] as (X, Y, POINT3D_ID)\n";
     let mut observations = 0;
     for (image, c) in copied.iter().enumerate() {
         let q = c.pose.rotation.quaternion();
         let t = c.pose.translation.vector;
         let name = c.image.trim_start_matches("images/");
         let _ = writeln!(images, "{} {} {} {} {} {} {} {} 1 {name}", image + 1, q.w, q.i, q.j, q.k, t.x, t.y, t.z);
-        let line: Vec<String> = points2d[image]
-            .iter()
-            .map(|(px, p)| format!("{} {} {}", px.x + 0.5, px.y + 0.5, new_id[p - 1]))
-            .collect();
+        let line: Vec<String> =
+            points2d[image].iter().map(|(px, p)| format!("{} {} {}", px.x + 0.5, px.y + 0.5, new_id[p - 1])).collect();
         observations += line.len();
         images.push_str(&line.join(" "));
         images.push('\n');
@@ -179,9 +178,11 @@ pub fn import_colmap(
             ),
         });
     }
-    let camera = cameras.iter().find(|(id, _)| *id == camera_id).map(|(_, c)| c.clone()).ok_or_else(|| {
-        InteropError::Parse { path: cameras_path.clone(), reason: format!("no camera {camera_id} (used by images.txt)") }
-    })?;
+    let camera =
+        cameras.iter().find(|(id, _)| *id == camera_id).map(|(_, c)| *c).ok_or_else(|| InteropError::Parse {
+            path: cameras_path.clone(),
+            reason: format!("no camera {camera_id} (used by images.txt)"),
+        })?;
     let images_dir = match images {
         Some(dir) => dir.to_path_buf(),
         None => {
@@ -239,7 +240,10 @@ fn parse_cameras(path: &Path) -> Result<Vec<(u64, Camera)>, InteropError> {
     let mut cameras = Vec::new();
     for (line, l) in content_lines(&text) {
         let tokens: Vec<&str> = l.split_whitespace().collect();
-        let bad = |reason: String| InteropError::Parse { path: path.to_path_buf(), reason: format!("line {}: {reason}", line + 1) };
+        let bad = |reason: String| InteropError::Parse {
+            path: path.to_path_buf(),
+            reason: format!("line {}: {reason}", line + 1),
+        };
         if tokens.len() < 5 {
             return Err(bad("expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS...".into()));
         }

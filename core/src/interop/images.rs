@@ -80,7 +80,8 @@ pub fn import_frames(
 }
 
 fn load(path: &Path) -> Result<image::DynamicImage, InteropError> {
-    image::open(path).map_err(|e| InteropError::Parse { path: path.to_path_buf(), reason: format!("cannot read the image: {e}") })
+    image::open(path)
+        .map_err(|e| InteropError::Parse { path: path.to_path_buf(), reason: format!("cannot read the image: {e}") })
 }
 
 fn check_size(path: &Path, found: (u32, u32), expected: (u32, u32)) -> Result<(), InteropError> {
@@ -174,7 +175,7 @@ pub(crate) fn import_images(
     let camera = match (&source.camera, exif_focal_px(first, w, h), source.fov_deg) {
         (Some(camera), _, _) => {
             check_size(first, (w, h), (camera.intrinsics.width, camera.intrinsics.height))?;
-            camera.clone()
+            *camera
         }
         (None, Some(f), _) => centred(w, h, f),
         (None, None, Some(fov)) => {
@@ -247,6 +248,26 @@ mod tests {
         assert_eq!(FrameSelection { every: 3, max_frames: None }.apply(&items), vec![0, 3, 6, 9]);
         assert_eq!(FrameSelection { every: 2, max_frames: Some(2) }.apply(&items), vec![0, 2]);
         assert_eq!(FrameSelection { every: 0, max_frames: None }.apply(&items).len(), 10);
+    }
+
+    /// `assets/fixtures/exif/` (made by the script beside them): a 35 mm-equivalent focal length, and
+    /// a focal length with the focal-plane resolution.
+    #[test]
+    fn the_focal_length_comes_from_exif() {
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/fixtures/exif");
+        for (name, fx) in [("phone.jpg", 28.0 / 36.0 * 64.0), ("sensor.jpg", 40.0)] {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let images = dir.path().join("images");
+            std::fs::create_dir_all(&images).expect("mkdir");
+            std::fs::copy(fixtures.join(name), images.join(name)).expect("copy");
+            let out = dir.path().join("scan");
+            let summary = import_image_folder(&images, &out, &CameraSource::default(), FrameSelection::default(), false)
+                .expect("import");
+            assert!(summary.warnings.is_empty(), "{:?}", summary.warnings);
+            let k = Scan::open(&out).expect("scan").camera.intrinsics;
+            assert!((k.fx - fx).abs() < 1e-9 && (k.fy - fx).abs() < 1e-9, "{name}: fx {} vs {fx}", k.fx);
+            assert!((k.cx - 31.5).abs() < 1e-12 && (k.cy - 23.5).abs() < 1e-12);
+        }
     }
 
     #[test]

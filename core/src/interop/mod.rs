@@ -27,7 +27,9 @@ pub enum InteropError {
     NoFocalLength { path: PathBuf },
     #[error("{}: is {found_w} x {found_h}, but the first image is {expected_w} x {expected_h}; all frames must have one size", path.display())]
     WrongSize { path: PathBuf, expected_w: u32, expected_h: u32, found_w: u32, found_h: u32 },
-    #[error("the `ffmpeg` program is not installed (or not on PATH): install the Debian package `ffmpeg` (apt-get install ffmpeg), or extract the frames yourself and import the image folder")]
+    #[error(
+        "the `ffmpeg` program is not installed (or not on PATH): install the Debian package `ffmpeg` (apt-get install ffmpeg), or extract the frames yourself and import the image folder"
+    )]
     FfmpegMissing,
     #[error("{}: ffmpeg cannot read this video: {reason}", path.display())]
     Ffmpeg { path: PathBuf, reason: String },

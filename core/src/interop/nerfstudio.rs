@@ -130,7 +130,8 @@ pub fn import_transforms(path: &Path, out: &Path, overwrite: bool) -> Result<Imp
     // The image size: w/h when given, else the first image's.
     let first = image::image_dimensions(&images[0])
         .map_err(|e| InteropError::Parse { path: images[0].clone(), reason: e.to_string() })?;
-    let number = |key: &str| root.get(key).and_then(Value::as_f64).or_else(|| frames[0].get(key).and_then(Value::as_f64));
+    let number =
+        |key: &str| root.get(key).and_then(Value::as_f64).or_else(|| frames[0].get(key).and_then(Value::as_f64));
     let width = number("w").map_or(first.0, |w| w as u32);
     let height = number("h").map_or(first.1, |h| h as u32);
     let fx = number("fl_x")

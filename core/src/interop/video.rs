@@ -22,10 +22,8 @@ pub fn import_video(
             source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such video file"),
         });
     }
-    let work = tempfile::Builder::new()
-        .prefix("fmov-video-")
-        .tempdir()
-        .map_err(io_error(Path::new("a temporary folder")))?;
+    let work =
+        tempfile::Builder::new().prefix("fmov-video-").tempdir().map_err(io_error(Path::new("a temporary folder")))?;
     let every = selection.every.max(1);
     let mut command = Command::new("ffmpeg");
     command.args(["-hide_banner", "-loglevel", "error", "-nostdin", "-i"]).arg(path);
@@ -46,9 +44,7 @@ pub fn import_video(
         let reason = tail.into_iter().rev().collect::<Vec<_>>().join("; ");
         return Err(InteropError::Ffmpeg { path: path.to_path_buf(), reason });
     }
-    let images = list_images(work.path()).map_err(|_| InteropError::Ffmpeg {
-        path: path.to_path_buf(),
-        reason: "it decoded no video frames".into(),
-    })?;
+    let images = list_images(work.path())
+        .map_err(|_| InteropError::Ffmpeg { path: path.to_path_buf(), reason: "it decoded no video frames".into() })?;
     import_images(&images, out, source, overwrite)
 }

@@ -244,7 +244,7 @@ fn project(mesh: &TriMesh, labels: &[u8], faces: &[usize]) -> Projected {
     let dominant = (label / 2) as usize;
     let (a, b) = ((dominant + 1) % 3, (dominant + 2) % 3);
     // Viewed from the +axis side (a, b) is counter-clockwise; from the -axis side swap them.
-    let keep = if label % 2 == 0 { (a, b) } else { (b, a) };
+    let keep = if label.is_multiple_of(2) { (a, b) } else { (b, a) };
     let mut proj = Projected { keep, min: (f64::INFINITY, f64::INFINITY), max: (f64::NEG_INFINITY, f64::NEG_INFINITY) };
     for &f in faces {
         for v in mesh.triangles[f] {

@@ -1,7 +1,7 @@
 //! Baking a colour function of the surface into an atlas texture, with padding dilated around charts.
 
-use super::atlas::{Atlas, for_texels};
 use super::TriMesh;
+use super::atlas::{Atlas, for_texels};
 use nalgebra::Point3;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -13,15 +13,15 @@ struct Sample {
     weights: [f32; 3],
 }
 
-/// Bakes `colour` (a linear-RGB-in-[0, 1] function of a surface point, per thread state `S` made by
-/// `init`) into the atlas texture; texels within `padding` of a chart get the nearest chart colour so
+/// Bakes `colour` (RGB in [0, 1] as a function of a surface point and its triangle's unit normal, with
+/// per-thread state `S` made by `init`) into the atlas texture; texels within `padding` of a chart get the nearest chart colour so
 /// bilinear filtering and mip-maps do not bleed the background in. Returns the atlas mesh with its
 /// texture set.
 pub fn bake<S>(
     atlas: &Atlas,
     padding: u32,
     init: impl Fn() -> S + Sync,
-    colour: impl Fn(&mut S, &Point3<f64>) -> [f32; 3] + Sync,
+    colour: impl Fn(&mut S, &Point3<f64>, &nalgebra::Vector3<f64>) -> [f32; 3] + Sync,
 ) -> TriMesh {
     let size = atlas.size as usize;
     let uvs = atlas.mesh.uvs.as_deref().unwrap_or(&[]);
@@ -40,6 +40,15 @@ pub fn bake<S>(
             });
         }
     }
+    let face_normals: Vec<nalgebra::Vector3<f64>> = atlas
+        .mesh
+        .triangles
+        .iter()
+        .map(|tri| {
+            let [a, b, c] = tri.map(|v| atlas.mesh.positions[v as usize]);
+            (b - a).cross(&(c - a)).try_normalize(1e-300).unwrap_or_else(nalgebra::Vector3::z)
+        })
+        .collect();
     let mut rgb = vec![[0.0f32; 3]; size * size];
     rgb.par_chunks_mut(size).zip(samples.par_chunks(size)).for_each_init(&init, |state, (row, row_samples)| {
         for (out, sample) in row.iter_mut().zip(row_samples) {
@@ -49,7 +58,7 @@ pub fn bake<S>(
                 for (v, w) in tri.iter().zip(s.weights) {
                     p += atlas.mesh.positions[*v as usize].coords * f64::from(w);
                 }
-                *out = colour(state, &Point3::from(p));
+                *out = colour(state, &Point3::from(p), &face_normals[s.triangle as usize]);
             }
         }
     });
@@ -111,7 +120,9 @@ mod tests {
     /// its uv maps to, wherever a bilinear lookup lands (chart interiors and edges alike).
     #[test]
     fn baked_texture_reproduces_the_colour_function() {
-        let colour = |_: &mut (), p: &Point3<f64>| [(p.x + 0.5) as f32, (p.y + 0.5) as f32, (p.z + 0.5) as f32];
+        let colour = |_: &mut (), p: &Point3<f64>, _: &nalgebra::Vector3<f64>| {
+            [(p.x + 0.5) as f32, (p.y + 0.5) as f32, (p.z + 0.5) as f32]
+        };
         let atlas = unwrap(&cube(), 128, 3).expect("atlas");
         let mesh = bake(&atlas, 3, || (), colour);
         let texture = mesh.texture.as_ref().expect("texture");
@@ -127,7 +138,7 @@ mod tests {
                     u += uvs[*i as usize][0] * wi as f32;
                     v += uvs[*i as usize][1] * wi as f32;
                 }
-                let expected = colour(&mut (), &Point3::from(p));
+                let expected = colour(&mut (), &Point3::from(p), &nalgebra::Vector3::z());
                 let got = crate::synth::texture::sample_bilinear(texture, u, v);
                 for k in 0..3 {
                     worst = worst.max((expected[k] - got[k]).abs());
@@ -142,7 +153,7 @@ mod tests {
     #[test]
     fn padding_is_filled_and_the_rest_stays_black() {
         let atlas = unwrap(&cube(), 128, 3).expect("atlas");
-        let white = bake(&atlas, 3, || (), |_, _| [1.0, 1.0, 1.0]);
+        let white = bake(&atlas, 3, || (), |_, _, _| [1.0, 1.0, 1.0]);
         let texture = white.texture.as_ref().expect("texture");
         let lit = texture.pixels().filter(|p| p.0 == [255, 255, 255]).count();
         let chart_texels = 6.0 * atlas.texel_density * atlas.texel_density;

@@ -64,7 +64,7 @@ pub fn write_glb(mesh: &TriMesh, path: &Path) -> Result<(), MeshError> {
         bin.extend_from_slice(png.get_ref());
     }
     let png_length = bin.len() - png_offset;
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
 

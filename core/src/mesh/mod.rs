@@ -284,7 +284,7 @@ pub(crate) mod tests {
     fn textured_obj_and_glb_round_trip() {
         let dir = tempfile::tempdir().expect("tempdir");
         let atlas = atlas::unwrap(&cube(), 64, 2).expect("atlas");
-        let mesh = bake::bake(&atlas, 2, || (), |_, p| [(p.x + 0.5) as f32, (p.y + 0.5) as f32, 0.25]);
+        let mesh = bake::bake(&atlas, 2, || (), |_, p, _| [(p.x + 0.5) as f32, (p.y + 0.5) as f32, 0.25]);
         for name in ["t.obj", "t.glb"] {
             let path = dir.path().join(name);
             mesh.save(&path).expect("write");

@@ -83,9 +83,8 @@ pub fn write_obj(mesh: &TriMesh, path: &Path) -> Result<(), MeshError> {
             reason: e.to_string(),
         })?;
         let mtl = path.with_file_name(format!("{stem}.mtl"));
-        let text = format!(
-            "# written by fmov\nnewmtl fmov\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {stem}.png\n"
-        );
+        let text =
+            format!("# written by fmov\nnewmtl fmov\nKa 0 0 0\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {stem}.png\n");
         std::fs::write(&mtl, text).map_err(io_error(&mtl))?;
     }
     let file = std::fs::File::create(path).map_err(io_error(path))?;

@@ -6,12 +6,11 @@ pub mod cameras;
 pub mod diagnose;
 pub mod to_real;
 
+use crate::field::fields::Fields;
 use crate::matching::MatchSet;
 use crate::mesh::{LengthUnit, TriMesh};
 use crate::pose_mlp::PoseMlpConfig;
-use crate::field::fields::Fields;
-use crate::mesh::atlas::AtlasError;
-use crate::reconstruct::{PhaseTime, Progress, ReconstructError, extract_coloured_mesh, texture_mesh, warn_skipped};
+use crate::reconstruct::{PhaseTime, Progress, ReconstructError, extract_coloured_mesh, warn_skipped};
 use crate::scan::Scan;
 use crate::train::adam::Schedule;
 use crate::train::data::{Normalisation, RayFrame, TrainData};
@@ -167,11 +166,6 @@ pub struct PoseFreeResult {
 impl PoseFreeResult {
     pub fn lost_frames(&self) -> Vec<usize> {
         self.frames.iter().filter(|f| f.lost).map(|f| f.frame).collect()
-    }
-
-    /// The mesh UV-unwrapped with the colour field baked into a `size` x `size` texture.
-    pub fn textured_mesh(&self, size: u32) -> Result<TriMesh, AtlasError> {
-        texture_mesh(&self.fields, &self.mesh, &IDENTITY, size)
     }
 }
 

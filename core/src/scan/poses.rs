@@ -72,9 +72,12 @@ pub fn read_poses_unit(path: &Path) -> Result<Option<LengthUnit>, ScanError> {
 }
 
 /// Writes poses stating their translations' `unit` (a result: metres, or arbitrary without a known size).
-pub fn write_poses_in(path: &Path, poses: &[Option<Isometry3<f64>>], unit: Option<LengthUnit>) -> Result<(), ScanError> {
-    let file =
-        PosesFile { object_to_camera: poses.iter().map(|p| p.as_ref().map(isometry_to_rows)).collect(), unit };
+pub fn write_poses_in(
+    path: &Path,
+    poses: &[Option<Isometry3<f64>>],
+    unit: Option<LengthUnit>,
+) -> Result<(), ScanError> {
+    let file = PosesFile { object_to_camera: poses.iter().map(|p| p.as_ref().map(isometry_to_rows)).collect(), unit };
     let text = serde_json::to_string_pretty(&file)
         .map_err(|e| ScanError::InvalidPoses { path: path.to_path_buf(), reason: e.to_string() })?;
     std::fs::write(path, text).map_err(ScanError::io(path))
