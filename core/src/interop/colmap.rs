@@ -254,7 +254,7 @@ fn parse_cameras(path: &Path) -> Result<Vec<(u64, Camera)>, InteropError> {
         let (width, height) = (size[0] as u32, size[1] as u32);
         let expected = match model {
             "SIMPLE_PINHOLE" => 3,
-            "PINHOLE" | "SIMPLE_RADIAL" => 3 + usize::from(model == "PINHOLE"),
+            "PINHOLE" | "SIMPLE_RADIAL" => 4,
             "RADIAL" => 5,
             "OPENCV" => 8,
             _ => {

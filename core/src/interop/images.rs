@@ -220,6 +220,9 @@ fn exif_focal_px(path: &Path, width: u32, height: u32) -> Option<f64> {
         let field = exif.get_field(tag, exif::In::PRIMARY)?;
         match &field.value {
             exif::Value::Rational(v) => v.first().map(exif::Rational::to_f64),
+            exif::Value::SRational(v) => v.first().map(exif::SRational::to_f64),
+            exif::Value::Double(v) => v.first().copied(),
+            exif::Value::Float(v) => v.first().map(|&x| f64::from(x)),
             exif::Value::Short(v) => v.first().map(|&x| f64::from(x)),
             exif::Value::Long(v) => v.first().map(|&x| f64::from(x)),
             _ => None,
