@@ -264,8 +264,9 @@ mod tests {
             std::fs::create_dir_all(&images).expect("mkdir");
             std::fs::copy(fixtures.join(name), images.join(name)).expect("copy");
             let out = dir.path().join("scan");
-            let summary = import_image_folder(&images, &out, &CameraSource::default(), FrameSelection::default(), false)
-                .expect("import");
+            let summary =
+                import_image_folder(&images, &out, &CameraSource::default(), FrameSelection::default(), false)
+                    .expect("import");
             assert!(summary.warnings.is_empty(), "{:?}", summary.warnings);
             let k = Scan::open(&out).expect("scan").camera.intrinsics;
             assert!((k.fx - fx).abs() < 1e-9 && (k.fy - fx).abs() < 1e-9, "{name}: fx {} vs {fx}", k.fx);
