@@ -84,6 +84,8 @@ pub struct Written {
     /// The factor applied to the optimiser's coordinates to reach the written ones.
     pub scale: f64,
     pub textured: Option<TexturedInfo>,
+    /// Why there is no textured mesh although one was asked for.
+    pub texture_warning: Option<String>,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -107,8 +109,18 @@ pub fn write(
 ) -> Result<Written> {
     let t0 = std::time::Instant::now();
     // Bake in the optimiser's units (the fields' frame), then scale both meshes alike.
+    // A texture that cannot be made must not cost the result: warn and write the rest.
+    let mut warning = None;
     let mut textured = match bake {
-        Some(bake) if args.texture_size > 0 => Some(bake(&mesh, args.texture_size).context("baking the texture")?),
+        Some(bake) if args.texture_size > 0 => match bake(&mesh, args.texture_size) {
+            Ok(t) => Some(t),
+            Err(e) => {
+                let w = format!("no textured mesh: {e:#}");
+                eprintln!("warning: {w}");
+                warning = Some(w);
+                None
+            }
+        },
         _ => None,
     };
     let bake_s = t0.elapsed().as_secs_f64();
@@ -129,5 +141,6 @@ pub fn write(
             vertices: t.positions.len(),
             wall_s: bake_s,
         }),
+        texture_warning: warning,
     })
 }
