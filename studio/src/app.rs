@@ -1,0 +1,443 @@
+//! The studio's state and screens: scan panel, frame view with mask clicks, timeline, reconstruction.
+
+use crate::jobs::{self, Event, Job, Mode, Outcome, ReconstructionRequest};
+use crate::timeline::{FrameState, MaskState, PoseState};
+use eframe::egui;
+use fmov_core::masks::Click;
+use fmov_core::masks::propagate::Keyframes;
+use fmov_core::scan::Scan;
+use std::path::{Path, PathBuf};
+
+/// Where the studio keeps its results inside a scan folder.
+pub const STUDIO_FOLDER: &str = "studio";
+
+/// The frame and mask shown in the frame view, as textures.
+struct FrameTextures {
+    frame: usize,
+    /// Bumped whenever masks change on disk, so the overlay is reloaded.
+    masks_version: u64,
+    image: egui::TextureHandle,
+    mask: Option<egui::TextureHandle>,
+}
+
+pub struct StudioApp {
+    scan_path: PathBuf,
+    /// The opened scan, or why it could not be opened.
+    scan: Result<Scan, String>,
+    keyframes: Keyframes,
+    frame: usize,
+    textures: Option<FrameTextures>,
+    masks_version: u64,
+    states: Vec<FrameState>,
+    job: Option<Job>,
+    progress: Option<(usize, usize)>,
+    phase: String,
+    losses: Vec<[f64; 2]>,
+    steps: usize,
+    mode: Mode,
+    result: Option<Outcome>,
+    /// Status lines, newest last (errors and warnings included).
+    log: Vec<String>,
+    playing: bool,
+}
+
+impl std::fmt::Debug for StudioApp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StudioApp").field("scan_path", &self.scan_path).field("frame", &self.frame).finish()
+    }
+}
+
+impl StudioApp {
+    /// Opens the scan folder at `path`; a folder that is not a scan shows why, and nothing is lost.
+    pub fn open(path: PathBuf) -> Self {
+        let scan = Scan::open(&path).map_err(|e| e.to_string());
+        let keyframes = scan.as_ref().ok().and_then(|s| Keyframes::read(s).ok()).unwrap_or_default();
+        let has_gt = scan.as_ref().is_ok_and(|s| s.gt_poses_path().is_some());
+        let mut app = Self {
+            scan_path: path,
+            scan,
+            keyframes,
+            frame: 0,
+            textures: None,
+            masks_version: 0,
+            states: Vec::new(),
+            job: None,
+            progress: None,
+            phase: String::new(),
+            losses: Vec::new(),
+            steps: 0,
+            mode: if has_gt { Mode::KnownPoses } else { Mode::PoseFree },
+            result: None,
+            log: Vec::new(),
+            playing: false,
+        };
+        app.refresh_states();
+        app
+    }
+
+    pub fn frame(&self) -> usize {
+        self.frame
+    }
+
+    pub fn busy(&self) -> bool {
+        self.job.is_some()
+    }
+
+    pub fn result(&self) -> Option<&Outcome> {
+        self.result.as_ref()
+    }
+
+    pub fn log(&self) -> &[String] {
+        &self.log
+    }
+
+    /// Steps for the next reconstruction (0: the fast preset's).
+    pub fn set_steps(&mut self, steps: usize) {
+        self.steps = steps;
+    }
+
+    fn refresh_states(&mut self) {
+        let Ok(scan) = &self.scan else { return };
+        let key: std::collections::HashSet<usize> = self.keyframes.keyframes.iter().map(|k| k.frame).collect();
+        let poses = self.result.as_ref().map(|r| &r.poses);
+        self.states = scan
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(i, f)| FrameState {
+                mask: match (key.contains(&i), f.mask.is_some()) {
+                    (true, _) => MaskState::Keyframe,
+                    (false, true) => MaskState::Tracked,
+                    (false, false) => MaskState::None,
+                },
+                pose: match poses.and_then(|p| p.get(i)) {
+                    Some(Some(_)) => PoseState::Real,
+                    _ => PoseState::None,
+                },
+            })
+            .collect();
+    }
+
+    /// Adds a click (image pixels) on the current frame and re-runs segmentation and tracking.
+    pub fn click(&mut self, x: f32, y: f32, positive: bool) {
+        let mut clicks = self.frame_clicks();
+        clicks.push(Click { x, y, positive });
+        self.run_masks(clicks);
+    }
+
+    /// Removes the current frame's last click and re-runs (nothing happens without one).
+    pub fn undo_click(&mut self) {
+        let mut clicks = self.frame_clicks();
+        if clicks.pop().is_some() && !clicks.is_empty() {
+            self.run_masks(clicks);
+        }
+    }
+
+    fn frame_clicks(&self) -> Vec<Click> {
+        self.keyframes.keyframes.iter().find(|k| k.frame == self.frame).map(|k| k.clicks.clone()).unwrap_or_default()
+    }
+
+    fn run_masks(&mut self, clicks: Vec<Click>) {
+        let Ok(scan) = &self.scan else { return };
+        if self.job.is_some() {
+            self.log.push("busy: wait for the running job or cancel it".into());
+            return;
+        }
+        self.phase = format!("tracking masks from frame {}", self.frame);
+        self.progress = None;
+        self.job = Some(jobs::track_masks(scan.clone(), self.frame, clicks));
+    }
+
+    /// Starts a reconstruction in the background.
+    pub fn start_reconstruction(&mut self) {
+        let Ok(scan) = &self.scan else { return };
+        if self.job.is_some() {
+            return;
+        }
+        // Masks may have changed since the scan was opened.
+        let scan = match Scan::open(&scan.root) {
+            Ok(s) => s,
+            Err(e) => {
+                self.log.push(e.to_string());
+                return;
+            }
+        };
+        self.losses.clear();
+        self.phase = "starting".into();
+        let folder = scan.root.join(STUDIO_FOLDER).join("result");
+        let request = ReconstructionRequest { mode: self.mode, steps: self.steps };
+        self.job = Some(jobs::reconstruct(scan, request, folder));
+    }
+
+    pub fn cancel(&mut self) {
+        if let Some(job) = &self.job {
+            job.cancel();
+        }
+    }
+
+    /// Applies what the running job reported; call once per frame (the UI does).
+    pub fn poll(&mut self) {
+        let Some(job) = &mut self.job else { return };
+        let events = job.poll();
+        let finished = job.finished();
+        for event in events {
+            match event {
+                Event::Progress { done, total } => self.progress = Some((done, total)),
+                Event::Phase(p) => {
+                    self.phase = p;
+                    self.progress = None;
+                }
+                Event::Step(s) => {
+                    self.losses.push([self.losses.len() as f64, f64::from(s.loss)]);
+                    self.progress = Some((s.step + 1, 0));
+                }
+                Event::Warning(w) => self.log.push(format!("warning: {w}")),
+                Event::MasksDone(r) => {
+                    self.log.push(r.unwrap_or_else(|e| format!("error: {e}")));
+                    self.reload_scan();
+                }
+                Event::ReconstructionDone(r) => match r {
+                    Ok(outcome) => {
+                        self.log.push(format!(
+                            "reconstructed in {:.1} s: {} triangles; wrote {}",
+                            outcome.wall_s,
+                            outcome.mesh.triangles.len(),
+                            outcome.folder.display()
+                        ));
+                        self.result = Some(*outcome);
+                        self.refresh_states();
+                    }
+                    Err(e) => self.log.push(format!("error: {e}")),
+                },
+            }
+        }
+        if finished {
+            self.job = None;
+            self.phase.clear();
+            self.progress = None;
+        }
+    }
+
+    fn reload_scan(&mut self) {
+        if let Ok(scan) = Scan::open(&self.scan_path) {
+            self.keyframes = Keyframes::read(&scan).unwrap_or_default();
+            self.scan = Ok(scan);
+        }
+        self.masks_version += 1;
+        self.refresh_states();
+    }
+
+    /// Copies the result's mesh to `path` (GLB, PLY or OBJ by extension).
+    pub fn export_mesh(&mut self, path: &Path) {
+        let Some(result) = &self.result else {
+            self.log.push("nothing to export yet: reconstruct first".into());
+            return;
+        };
+        match result.mesh.save(path) {
+            Ok(()) => self.log.push(format!("exported {}", path.display())),
+            Err(e) => self.log.push(format!("error: export failed: {e}")),
+        }
+    }
+
+    pub fn select_frame(&mut self, frame: usize) {
+        if let Ok(scan) = &self.scan {
+            self.frame = frame.min(scan.len().saturating_sub(1));
+        }
+    }
+
+    /// The whole window.
+    pub fn ui(&mut self, ui: &mut egui::Ui) {
+        self.poll();
+        if self.job.is_some() || self.playing {
+            ui.ctx().request_repaint();
+        }
+        egui::Panel::top("top").show(ui, |ui| {
+            ui.horizontal(|ui| {
+                ui.heading("fmov studio");
+                // The folder's name (the full path on hover): snapshots must not depend on where it lies.
+                let name = self
+                    .scan_path
+                    .file_name()
+                    .map_or_else(|| self.scan_path.display().to_string(), |n| n.to_string_lossy().into_owned());
+                ui.label(name).on_hover_text(self.scan_path.display().to_string());
+            });
+        });
+        egui::Panel::bottom("log").show(ui, |ui| {
+            for line in self.log.iter().rev().take(3).rev() {
+                let colour =
+                    if line.starts_with("error") { egui::Color32::LIGHT_RED } else { ui.visuals().text_color() };
+                ui.colored_label(colour, line);
+            }
+        });
+        if self.scan.is_ok() {
+            egui::Panel::bottom("timeline").show(ui, |ui| self.timeline_ui(ui));
+            egui::Panel::left("side").min_size(260.0).show(ui, |ui| self.side_ui(ui));
+        }
+        egui::CentralPanel::default().show(ui, |ui| match &self.scan {
+            Ok(_) => self.frame_ui(ui),
+            Err(message) => {
+                ui.heading("This folder cannot be opened as a scan");
+                ui.colored_label(egui::Color32::LIGHT_RED, message.clone());
+            }
+        });
+    }
+
+    fn side_ui(&mut self, ui: &mut egui::Ui) {
+        let Ok(scan) = &self.scan else { return };
+        let k = scan.camera.intrinsics;
+        ui.heading("Scan");
+        ui.label(format!("{} frames, {} x {} px", scan.len(), k.width, k.height));
+        ui.label(format!("masks: {} of {}", scan.mask_count(), scan.len()));
+        ui.label(format!("ground truth: {}", if scan.gt_poses_path().is_some() { "yes" } else { "no" }));
+        let has_gt = scan.gt_poses_path().is_some();
+        ui.separator();
+        ui.heading("Reconstruction");
+        ui.horizontal(|ui| {
+            ui.radio_value(&mut self.mode, Mode::PoseFree, "pose-free");
+            ui.add_enabled_ui(has_gt, |ui| ui.radio_value(&mut self.mode, Mode::KnownPoses, "known poses"));
+        });
+        ui.horizontal(|ui| {
+            let idle = self.job.is_none();
+            if ui.add_enabled(idle, egui::Button::new("Reconstruct")).clicked() {
+                self.start_reconstruction();
+            }
+            if ui.add_enabled(!idle, egui::Button::new("Cancel")).clicked() {
+                self.cancel();
+            }
+        });
+        if let Some(job) = &self.job {
+            ui.label(format!("{}: {}", job.label, self.phase));
+            match self.progress {
+                Some((done, total)) if total > 0 => {
+                    ui.add(egui::ProgressBar::new(done as f32 / total as f32).text(format!("{done} / {total}")));
+                }
+                Some((step, _)) => {
+                    ui.label(format!("step {step}"));
+                }
+                None => {}
+            }
+        }
+        if !self.losses.is_empty() {
+            let points = egui_plot::PlotPoints::from(self.losses.clone());
+            egui_plot::Plot::new("loss")
+                .height(140.0)
+                .allow_scroll(false)
+                .show(ui, |plot| plot.line(egui_plot::Line::new("loss", points)));
+        }
+        if let Some(result) = &self.result {
+            ui.separator();
+            ui.heading("Result");
+            ui.label(format!(
+                "{} triangles, {} poses",
+                result.mesh.triangles.len(),
+                result.poses.iter().flatten().count()
+            ));
+            let target = result.folder.join("export.glb");
+            if ui.button("Export GLB").clicked() {
+                self.export_mesh(&target);
+            }
+        }
+    }
+
+    fn timeline_ui(&mut self, ui: &mut egui::Ui) {
+        let n = self.states.len();
+        ui.horizontal(|ui| {
+            if ui.button(if self.playing { "Pause" } else { "Play" }).clicked() {
+                self.playing = !self.playing;
+            }
+            let mut frame = self.frame;
+            ui.add(egui::Slider::new(&mut frame, 0..=n.saturating_sub(1)).text("frame"));
+            if self.playing {
+                frame = (frame + 1) % n.max(1);
+            }
+            self.select_frame(frame);
+        });
+        if let Some(frame) = crate::timeline::strip(ui, &self.states, self.frame) {
+            self.select_frame(frame);
+        }
+    }
+
+    fn frame_ui(&mut self, ui: &mut egui::Ui) {
+        self.load_textures(ui.ctx());
+        let Some(tex) = &self.textures else { return };
+        let size = tex.image.size_vec2();
+        let scale = (ui.available_width() / size.x).min(ui.available_height() / size.y).min(4.0);
+        let (rect, response) = ui.allocate_exact_size(size * scale, egui::Sense::click());
+        ui.painter().image(
+            tex.image.id(),
+            rect,
+            egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
+            egui::Color32::WHITE,
+        );
+        if let Some(mask) = &tex.mask {
+            ui.painter().image(
+                mask.id(),
+                rect,
+                egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
+                egui::Color32::WHITE,
+            );
+        }
+        for c in self.frame_clicks() {
+            let p = rect.min + egui::vec2(c.x, c.y) * scale;
+            let colour = if c.positive { egui::Color32::GREEN } else { egui::Color32::RED };
+            ui.painter().circle_filled(p, 5.0, colour);
+        }
+        response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Button, true, "frame view"));
+        let to_image = |pos: egui::Pos2| (pos - rect.min) / scale;
+        if let Some(pos) = response.interact_pointer_pos() {
+            let p = to_image(pos);
+            if response.clicked() {
+                self.click(p.x, p.y, true);
+            } else if response.secondary_clicked() {
+                self.click(p.x, p.y, false);
+            }
+        }
+        if ui.input(|i| i.modifiers.command && i.key_pressed(egui::Key::Z)) {
+            self.undo_click();
+        }
+    }
+
+    fn load_textures(&mut self, ctx: &egui::Context) {
+        let Ok(scan) = &self.scan else { return };
+        if self.textures.as_ref().is_some_and(|t| t.frame == self.frame && t.masks_version == self.masks_version) {
+            return;
+        }
+        let image = match scan.load_frame(self.frame) {
+            Ok(i) => i,
+            Err(e) => {
+                self.log.push(format!("error: {e}"));
+                self.textures = None;
+                return;
+            }
+        };
+        let size = [image.width() as usize, image.height() as usize];
+        let colour = egui::ColorImage::from_rgb(size, image.as_raw());
+        let image = ctx.load_texture(format!("frame {}", self.frame), colour, egui::TextureOptions::LINEAR);
+        // The mask as a translucent blue overlay.
+        let mask = scan.load_mask(self.frame).ok().flatten().map(|m| {
+            let pixels: Vec<egui::Color32> = m
+                .pixels()
+                .map(|p| {
+                    if p.0[0] > 127 {
+                        egui::Color32::from_rgba_unmultiplied(40, 120, 255, 110)
+                    } else {
+                        egui::Color32::TRANSPARENT
+                    }
+                })
+                .collect();
+            let overlay = egui::ColorImage {
+                size: [m.width() as usize, m.height() as usize],
+                pixels,
+                source_size: egui::vec2(m.width() as f32, m.height() as f32),
+            };
+            ctx.load_texture(format!("mask {}", self.frame), overlay, egui::TextureOptions::NEAREST)
+        });
+        self.textures = Some(FrameTextures { frame: self.frame, masks_version: self.masks_version, image, mask });
+    }
+}
+
+impl eframe::App for StudioApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        StudioApp::ui(self, ui);
+    }
+}

@@ -1,0 +1,181 @@
+//! Background work: mask tracking and reconstruction run on their own threads and report through a
+//! channel the UI polls once per frame, so the UI thread never waits for the engine.
+
+use fmov_core::masks::Click;
+use fmov_core::masks::propagate::masks_from_clicks;
+use fmov_core::masks::segment::GraphCutSegmenter;
+use fmov_core::masks::track::BuiltinTracker;
+use fmov_core::matching::builtin::BuiltinMatcher;
+use fmov_core::matching::{MatchConfig, MatchSet, match_scan};
+use fmov_core::mesh::TriMesh;
+use fmov_core::pose_free::{PoseFreeConfig, reconstruct_pose_free};
+use fmov_core::reconstruct::{Preset, Progress, reconstruct_known_poses};
+use fmov_core::scan::{Scan, write_poses_in};
+use fmov_core::train::trainer::StepStats;
+use nalgebra::Isometry3;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
+
+/// What a job tells the UI.
+#[derive(Debug)]
+pub enum Event {
+    /// `done` of `total` units of the current phase.
+    Progress {
+        done: usize,
+        total: usize,
+    },
+    Phase(String),
+    Step(StepStats),
+    Warning(String),
+    MasksDone(Result<String, String>),
+    ReconstructionDone(Result<Box<Outcome>, String>),
+}
+
+/// A finished reconstruction, as the UI shows it.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    pub mesh: TriMesh,
+    pub poses: Vec<Option<Isometry3<f64>>>,
+    pub folder: PathBuf,
+    pub wall_s: f64,
+}
+
+/// How to reconstruct.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// The method: poses from the frames and masks alone.
+    PoseFree,
+    /// The scan's ground-truth poses held fixed (when it has them).
+    KnownPoses,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct ReconstructionRequest {
+    pub mode: Mode,
+    /// Training steps (known poses) or steps per added frame (pose-free); 0: the fast preset's.
+    pub steps: usize,
+}
+
+/// A running job: its events and its cancel flag.
+#[derive(Debug)]
+pub struct Job {
+    pub label: &'static str,
+    events: Receiver<Event>,
+    cancel: Arc<AtomicBool>,
+    finished: bool,
+}
+
+impl Job {
+    fn spawn(label: &'static str, work: impl FnOnce(&Sender<Event>, &AtomicBool) + Send + 'static) -> Self {
+        let (tx, events) = channel();
+        let cancel = Arc::new(AtomicBool::new(false));
+        let flag = cancel.clone();
+        std::thread::spawn(move || work(&tx, &flag));
+        Self { label, events, cancel, finished: false }
+    }
+
+    /// Events that arrived since the last call (never blocks).
+    pub fn poll(&mut self) -> Vec<Event> {
+        let events: Vec<Event> = self.events.try_iter().collect();
+        if events.iter().any(|e| matches!(e, Event::MasksDone(_) | Event::ReconstructionDone(_))) {
+            self.finished = true;
+        }
+        events
+    }
+
+    pub fn cancel(&self) {
+        self.cancel.store(true, Ordering::Relaxed);
+    }
+
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+}
+
+/// Segments `frame` from `clicks` and propagates the mask to the neighbouring keyframes (written into
+/// the scan's masks/, earlier masks backed up first).
+pub fn track_masks(scan: Scan, frame: usize, clicks: Vec<Click>) -> Job {
+    Job::spawn("mask tracking", move |tx, cancel| {
+        let segmenter = GraphCutSegmenter::default();
+        let tracker = BuiltinTracker::default();
+        let mut progress = |done, total| {
+            let _ = tx.send(Event::Progress { done, total });
+        };
+        let result = masks_from_clicks(&scan, frame, &clicks, &segmenter, &tracker, &mut progress, cancel)
+            .map(|s| format!("{} masks written", s.written.len()))
+            .map_err(|e| e.to_string());
+        let _ = tx.send(Event::MasksDone(result));
+    })
+}
+
+/// Reconstructs `scan` and writes mesh.glb / mesh.ply / poses.json into `folder`.
+pub fn reconstruct(scan: Scan, request: ReconstructionRequest, folder: PathBuf) -> Job {
+    Job::spawn("reconstruction", move |tx, cancel| {
+        let t0 = std::time::Instant::now();
+        let result = run_reconstruction(&scan, request, &folder, tx, cancel).map(|(mesh, poses)| {
+            Box::new(Outcome { mesh, poses, folder: folder.clone(), wall_s: t0.elapsed().as_secs_f64() })
+        });
+        let _ = tx.send(Event::ReconstructionDone(result.map_err(|e| format!("{e:#}"))));
+    })
+}
+
+type Meshed = (TriMesh, Vec<Option<Isometry3<f64>>>);
+
+fn run_reconstruction(
+    scan: &Scan,
+    request: ReconstructionRequest,
+    folder: &std::path::Path,
+    tx: &Sender<Event>,
+    cancel: &AtomicBool,
+) -> anyhow::Result<Meshed> {
+    let mut progress = |p: Progress| {
+        let _ = tx.send(match p {
+            Progress::Phase(name) => Event::Phase(name.to_string()),
+            Progress::Step(s) => Event::Step(s),
+            Progress::Warning(w) => Event::Warning(w),
+        });
+    };
+    std::fs::create_dir_all(folder)?;
+    let (mesh, poses) = match request.mode {
+        Mode::KnownPoses => {
+            let mut config = Preset::Fast.config();
+            if request.steps > 0 {
+                config.steps = request.steps;
+            }
+            let checkpoint = folder.join("checkpoint.bin");
+            let r = reconstruct_known_poses(scan, config, Some(&checkpoint), &mut progress, cancel)?;
+            (r.mesh, r.poses)
+        }
+        Mode::PoseFree => {
+            let mut config = PoseFreeConfig { steps_per_group: 25, first_steps: 200, ..PoseFreeConfig::default() };
+            if request.steps > 0 {
+                config.steps_per_group = request.steps;
+            }
+            let matches = load_or_match(scan, config.match_interval, tx, cancel)?;
+            let r = reconstruct_pose_free(scan, &config, Some(&matches), &mut progress, cancel)?;
+            (r.mesh, r.poses)
+        }
+    };
+    mesh.save(&folder.join("mesh.glb"))?;
+    mesh.save(&folder.join("mesh.ply"))?;
+    write_poses_in(&folder.join("poses.json"), &poses, mesh.unit)?;
+    Ok((mesh, poses))
+}
+
+/// The scan's matches, or the built-in matcher's (kept in the scan, as `fmov matches` would).
+fn load_or_match(scan: &Scan, interval: usize, tx: &Sender<Event>, cancel: &AtomicBool) -> anyhow::Result<MatchSet> {
+    if let Some(set) = MatchSet::read(scan)? {
+        return Ok(set);
+    }
+    let _ = tx.send(Event::Phase("matching frames".into()));
+    let mut matcher = BuiltinMatcher::new(interval);
+    let config = MatchConfig { interval, ..MatchConfig::default() };
+    let mut progress = |done, total| {
+        let _ = tx.send(Event::Progress { done, total });
+    };
+    let set = match_scan(scan, &mut matcher, &config, &mut progress, cancel)?;
+    set.write(&scan.root.join(fmov_core::matching::MATCHES_FILE))?;
+    Ok(set)
+}

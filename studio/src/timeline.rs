@@ -1,0 +1,68 @@
+//! The timeline strip: one cell per frame, coloured by its mask state (top half) and pose (bottom).
+
+use eframe::egui;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MaskState {
+    None,
+    /// Propagated by the tracker.
+    Tracked,
+    /// Clicked by the user: never overwritten by tracking.
+    Keyframe,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoseState {
+    None,
+    Real,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameState {
+    pub mask: MaskState,
+    pub pose: PoseState,
+}
+
+fn mask_colour(s: MaskState) -> egui::Color32 {
+    match s {
+        MaskState::None => egui::Color32::from_gray(70),
+        MaskState::Tracked => egui::Color32::from_rgb(60, 120, 220),
+        MaskState::Keyframe => egui::Color32::from_rgb(240, 160, 40),
+    }
+}
+
+fn pose_colour(s: PoseState) -> egui::Color32 {
+    match s {
+        PoseState::None => egui::Color32::from_gray(50),
+        PoseState::Real => egui::Color32::from_rgb(70, 190, 90),
+    }
+}
+
+/// Draws the strip; returns the frame the user clicked, if any.
+pub fn strip(ui: &mut egui::Ui, states: &[FrameState], current: usize) -> Option<usize> {
+    let width = ui.available_width();
+    let (rect, response) = ui.allocate_exact_size(egui::vec2(width, 28.0), egui::Sense::click_and_drag());
+    response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Slider, true, "timeline"));
+    if states.is_empty() {
+        return None;
+    }
+    let cell = width / states.len() as f32;
+    let painter = ui.painter();
+    for (i, s) in states.iter().enumerate() {
+        let x = rect.min.x + i as f32 * cell;
+        let top = egui::Rect::from_min_size(egui::pos2(x, rect.min.y), egui::vec2(cell.max(1.0) - 0.5, 16.0));
+        let bottom = egui::Rect::from_min_size(egui::pos2(x, rect.min.y + 17.0), egui::vec2(cell.max(1.0) - 0.5, 10.0));
+        painter.rect_filled(top, 0.0, mask_colour(s.mask));
+        painter.rect_filled(bottom, 0.0, pose_colour(s.pose));
+    }
+    let x = rect.min.x + (current as f32 + 0.5) * cell;
+    painter.line_segment(
+        [egui::pos2(x, rect.min.y), egui::pos2(x, rect.max.y)],
+        egui::Stroke::new(2.0, egui::Color32::WHITE),
+    );
+    let pos = response.interact_pointer_pos()?;
+    if response.clicked() || response.dragged() {
+        return Some((((pos.x - rect.min.x) / cell).floor().max(0.0) as usize).min(states.len() - 1));
+    }
+    None
+}
