@@ -2,6 +2,7 @@
 
 use crate::jobs::{self, Event, Job, Mode, Outcome, ReconstructionRequest};
 use crate::timeline::{FrameState, MaskState, PoseState};
+use crate::view3d::{Orbit, Scene};
 use eframe::egui;
 use fmov_core::masks::Click;
 use fmov_core::masks::propagate::Keyframes;
@@ -39,6 +40,16 @@ pub struct StudioApp {
     /// Status lines, newest last (errors and warnings included).
     log: Vec<String>,
     playing: bool,
+    scene: Option<Scene>,
+    orbit: Orbit,
+    tab: Tab,
+}
+
+/// What the central area shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tab {
+    Frame,
+    View3d,
 }
 
 impl std::fmt::Debug for StudioApp {
@@ -70,6 +81,9 @@ impl StudioApp {
             result: None,
             log: Vec::new(),
             playing: false,
+            scene: None,
+            orbit: Orbit::default(),
+            tab: Tab::Frame,
         };
         app.refresh_states();
         app
@@ -89,6 +103,11 @@ impl StudioApp {
 
     pub fn log(&self) -> &[String] {
         &self.log
+    }
+
+    /// Cameras drawn in the 3D view (0 before a reconstruction).
+    pub fn cameras_in_view(&self) -> usize {
+        self.scene.as_ref().map_or(0, Scene::cameras)
     }
 
     /// Steps for the next reconstruction (0: the fast preset's).
@@ -204,8 +223,11 @@ impl StudioApp {
                             outcome.mesh.triangles.len(),
                             outcome.folder.display()
                         ));
+                        let truth = self.scan.as_ref().ok().and_then(|s| s.gt_poses().ok().flatten());
+                        self.scene = Some(Scene::new(&outcome.mesh, &outcome.poses, truth.as_deref()));
                         self.result = Some(*outcome);
                         self.refresh_states();
+                        self.tab = Tab::View3d;
                     }
                     Err(e) => self.log.push(format!("error: {e}")),
                 },
@@ -274,7 +296,16 @@ impl StudioApp {
             egui::Panel::left("side").min_size(260.0).show(ui, |ui| self.side_ui(ui));
         }
         egui::CentralPanel::default().show(ui, |ui| match &self.scan {
-            Ok(_) => self.frame_ui(ui),
+            Ok(_) => {
+                ui.horizontal(|ui| {
+                    ui.selectable_value(&mut self.tab, Tab::Frame, "Frame");
+                    ui.add_enabled_ui(self.scene.is_some(), |ui| ui.selectable_value(&mut self.tab, Tab::View3d, "3D"));
+                });
+                match (&self.tab, &self.scene) {
+                    (Tab::View3d, Some(scene)) => crate::view3d::show(ui, scene, &mut self.orbit, self.frame),
+                    _ => self.frame_ui(ui),
+                }
+            }
             Err(message) => {
                 ui.heading("This folder cannot be opened as a scan");
                 ui.colored_label(egui::Color32::LIGHT_RED, message.clone());
@@ -332,6 +363,19 @@ impl StudioApp {
                 result.mesh.triangles.len(),
                 result.poses.iter().flatten().count()
             ));
+            if let Some(m) = &result.metrics {
+                egui::Grid::new("metrics").show(ui, |ui| {
+                    let row = |ui: &mut egui::Ui, name: &str, v: Option<f64>, unit: &str| {
+                        ui.label(name);
+                        ui.label(v.map_or("-".to_string(), |v| format!("{v:.2} {unit}")));
+                        ui.end_row();
+                    };
+                    row(ui, "AUC_ATE", Some(m.auc_ate), "");
+                    row(ui, "RPE_t", m.rpe_t_cm, "cm");
+                    row(ui, "RPE_r", m.rpe_r_deg, "deg");
+                    row(ui, "HD_RMSE", m.hd_rmse_mm, "mm");
+                });
+            }
             let target = result.folder.join("export.glb");
             if ui.button("Export GLB").clicked() {
                 self.export_mesh(&target);

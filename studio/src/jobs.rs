@@ -1,6 +1,7 @@
 //! Background work: mask tracking and reconstruction run on their own threads and report through a
 //! channel the UI polls once per frame, so the UI thread never waits for the engine.
 
+use fmov_core::eval::{EvalOptions, Metrics, evaluate_folder};
 use fmov_core::masks::Click;
 use fmov_core::masks::propagate::masks_from_clicks;
 use fmov_core::masks::segment::GraphCutSegmenter;
@@ -40,6 +41,8 @@ pub struct Outcome {
     pub poses: Vec<Option<Isometry3<f64>>>,
     pub folder: PathBuf,
     pub wall_s: f64,
+    /// Scored against the scan's ground truth, when it has one.
+    pub metrics: Option<Metrics>,
 }
 
 /// How to reconstruct.
@@ -115,7 +118,17 @@ pub fn reconstruct(scan: Scan, request: ReconstructionRequest, folder: PathBuf) 
     Job::spawn("reconstruction", move |tx, cancel| {
         let t0 = std::time::Instant::now();
         let result = run_reconstruction(&scan, request, &folder, tx, cancel).map(|(mesh, poses)| {
-            Box::new(Outcome { mesh, poses, folder: folder.clone(), wall_s: t0.elapsed().as_secs_f64() })
+            let wall_s = t0.elapsed().as_secs_f64();
+            let metrics = scan.gt_poses_path().and_then(|_| {
+                let _ = tx.send(Event::Phase("scoring against the ground truth".into()));
+                let options = EvalOptions { samples: 20_000, ..EvalOptions::default() };
+                evaluate_folder(&scan, &folder, &options)
+                    .map_err(|e| {
+                        let _ = tx.send(Event::Warning(format!("no metrics: {e}")));
+                    })
+                    .ok()
+            });
+            Box::new(Outcome { mesh, poses, folder: folder.clone(), wall_s, metrics })
         });
         let _ = tx.send(Event::ReconstructionDone(result.map_err(|e| format!("{e:#}"))));
     })

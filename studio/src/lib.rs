@@ -4,6 +4,7 @@
 pub mod app;
 pub mod jobs;
 pub mod timeline;
+pub mod view3d;
 
 pub use app::StudioApp;
 

@@ -4,7 +4,9 @@
 use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 use fmov_studio::StudioApp;
+use std::cell::RefCell;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 /// A copy of the bundled demo scan (the studio writes masks into the scan it opens).
@@ -30,10 +32,19 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 fn harness(scan: PathBuf) -> Harness<'static, StudioApp> {
-    Harness::builder()
-        .with_size(egui::vec2(1280.0, 800.0))
-        .wgpu()
-        .build_ui_state(|ui, app: &mut StudioApp| app.ui(ui), StudioApp::open(scan))
+    timed_harness(scan, Rc::new(RefCell::new(Vec::new())))
+}
+
+/// A harness that records how long each of the app's UI passes takes (the UI thread's own work).
+fn timed_harness(scan: PathBuf, times: Rc<RefCell<Vec<Duration>>>) -> Harness<'static, StudioApp> {
+    Harness::builder().with_size(egui::vec2(1280.0, 800.0)).wgpu().build_ui_state(
+        move |ui, app: &mut StudioApp| {
+            let t0 = Instant::now();
+            app.ui(ui);
+            times.borrow_mut().push(t0.elapsed());
+        },
+        StudioApp::open(scan),
+    )
 }
 
 /// Steps the UI until the background job is done (the UI keeps running meanwhile).
@@ -62,11 +73,21 @@ fn object_centre() -> (f32, f32) {
     (sx / n, sy / n)
 }
 
+/// With `FMOV_STUDIO_SCREENS=DIR`, saves the current screen as DIR/NAME.png (for the README; the
+/// screens after a reconstruction hold timings, so they are not compared as snapshots).
+fn save_screen(h: &mut Harness<'_, StudioApp>, name: &str) {
+    if let Some(dir) = std::env::var_os("FMOV_STUDIO_SCREENS") {
+        let image = h.render().expect("render");
+        image.save(Path::new(&dir).join(format!("{name}.png"))).expect("save screen");
+    }
+}
+
 #[test]
 fn a_user_seeds_a_mask_reconstructs_and_exports() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let scan = demo_copy(tmp.path(), false);
-    let mut h = harness(scan.clone());
+    let times = Rc::new(RefCell::new(Vec::new()));
+    let mut h = timed_harness(scan.clone(), times.clone());
     h.run();
     h.snapshot("opened_without_masks");
 
@@ -101,10 +122,28 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     h.get_by_label("Reconstruct").click();
     h.run_steps(2);
     assert!(h.state().busy(), "the reconstruction runs in the background");
+    times.borrow_mut().clear();
     wait_idle(&mut h, Duration::from_secs(300));
+    // The UI thread never waits for the optimiser: its passes stay within a 60 Hz frame meanwhile.
+    let mut passes = times.borrow().clone();
+    passes.sort();
+    let p95 = passes[passes.len() * 95 / 100];
+    println!(
+        "{} UI passes during the reconstruction: median {:?}, 95th percentile {p95:?}",
+        passes.len(),
+        passes[passes.len() / 2]
+    );
+    assert!(passes.len() > 10 && p95 < Duration::from_millis(16), "95th percentile {p95:?}");
     let result = h.state().result().unwrap_or_else(|| panic!("no result; log: {:?}", h.state().log()));
     assert_eq!(result.poses.iter().flatten().count(), 60);
     assert!(result.folder.join("mesh.glb").is_file());
+    let metrics = result.metrics.as_ref().expect("the demo has ground truth: metrics are shown");
+    assert!(metrics.auc_ate > 9.9, "known poses: {}", metrics.auc_ate);
+    assert!(metrics.hd_rmse_mm.is_some());
+    // The 3D view opens on the result: every frame's camera is drawn.
+    assert_eq!(h.state().cameras_in_view(), 60);
+    h.get_by_label("3D view");
+    save_screen(&mut h, "reconstructed_3d");
 
     h.get_by_label("Export GLB").click();
     h.run();

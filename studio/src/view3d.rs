@@ -1,0 +1,142 @@
+//! The 3D view: the mesh (as coloured points), every frame's camera as a frustum, the ground-truth
+//! trajectory when the scan has one, the selected frame highlighted. Orbit by dragging, zoom by
+//! scrolling. Drawn with egui's painter: a few thousand points and lines need no GPU pipeline.
+
+use eframe::egui;
+use fmov_core::eval::align_trajectory;
+use fmov_core::mesh::TriMesh;
+use nalgebra::{Isometry3, Point3, Rotation3, Similarity3, Vector3};
+
+/// At most this many mesh vertices are drawn.
+const MAX_POINTS: usize = 6000;
+
+/// What the view shows, already in one frame (the ground truth's when there is one).
+#[derive(Debug, Clone, Default)]
+pub struct Scene {
+    points: Vec<(Point3<f64>, egui::Color32)>,
+    /// Camera centre and camera-to-scene rotation per frame (None: no estimate).
+    cameras: Vec<Option<(Point3<f64>, Rotation3<f64>)>>,
+    truth: Vec<Point3<f64>>,
+    centre: Point3<f64>,
+    radius: f64,
+}
+
+impl Scene {
+    /// The result's mesh and poses, aligned onto the ground truth (Sim(3) on the camera centres)
+    /// when it is given.
+    pub fn new(mesh: &TriMesh, poses: &[Option<Isometry3<f64>>], truth: Option<&[Isometry3<f64>]>) -> Self {
+        let align = truth.and_then(|t| align_trajectory(poses, t)).unwrap_or_else(Similarity3::identity);
+        let stride = mesh.positions.len().div_ceil(MAX_POINTS).max(1);
+        let points = mesh
+            .positions
+            .iter()
+            .enumerate()
+            .step_by(stride)
+            .map(|(i, p)| {
+                let c = mesh.colors.as_ref().map_or([200, 200, 200], |c| c[i]);
+                (align.transform_point(p), egui::Color32::from_rgb(c[0], c[1], c[2]))
+            })
+            .collect();
+        let cameras = poses
+            .iter()
+            .map(|p| {
+                p.map(|p| {
+                    let inv = p.inverse();
+                    let centre = align.transform_point(&Point3::from(inv.translation.vector));
+                    (centre, align.isometry.rotation.to_rotation_matrix() * inv.rotation.to_rotation_matrix())
+                })
+            })
+            .collect();
+        let truth: Vec<Point3<f64>> =
+            truth.map(|t| t.iter().map(|g| Point3::from(g.inverse().translation.vector)).collect()).unwrap_or_default();
+        let mut scene = Self { points, cameras, truth, centre: Point3::origin(), radius: 1.0 };
+        scene.frame_everything();
+        scene
+    }
+
+    fn frame_everything(&mut self) {
+        let all: Vec<Point3<f64>> = self
+            .points
+            .iter()
+            .map(|(p, _)| *p)
+            .chain(self.cameras.iter().flatten().map(|(c, _)| *c))
+            .chain(self.truth.iter().copied())
+            .collect();
+        if all.is_empty() {
+            return;
+        }
+        let n = all.len() as f64;
+        self.centre = Point3::from(all.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
+        self.radius = all.iter().map(|p| (p - self.centre).norm()).fold(1e-6, f64::max);
+    }
+
+    pub fn cameras(&self) -> usize {
+        self.cameras.iter().flatten().count()
+    }
+}
+
+/// The orbit camera of the view.
+#[derive(Debug, Clone, Copy)]
+pub struct Orbit {
+    yaw: f64,
+    pitch: f64,
+    zoom: f64,
+}
+
+impl Default for Orbit {
+    fn default() -> Self {
+        Self { yaw: 0.6, pitch: -0.4, zoom: 1.8 }
+    }
+}
+
+/// Draws `scene` into the available space; `selected` is highlighted.
+pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize) {
+    let size = ui.available_size();
+    let (rect, response) = ui.allocate_exact_size(size, egui::Sense::click_and_drag());
+    response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
+    if response.dragged() {
+        let d = response.drag_delta();
+        orbit.yaw += f64::from(d.x) * 0.01;
+        orbit.pitch = (orbit.pitch + f64::from(d.y) * 0.01).clamp(-1.5, 1.5);
+    }
+    if response.hovered() {
+        let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+        orbit.zoom = (orbit.zoom * (1.0 + f64::from(scroll) * 0.002)).clamp(0.2, 10.0);
+    }
+    let painter = ui.painter_at(rect);
+    painter.rect_filled(rect, 0.0, egui::Color32::from_gray(25));
+    let view = Rotation3::from_euler_angles(orbit.pitch, 0.0, 0.0) * Rotation3::from_euler_angles(0.0, orbit.yaw, 0.0);
+    let focal = f64::from(rect.width().min(rect.height())) * 0.9 * orbit.zoom;
+    let distance = 3.0 * scene.radius;
+    let project = |p: &Point3<f64>| -> Option<egui::Pos2> {
+        let q = view * (p - scene.centre);
+        let z = q.z + distance;
+        (z > 1e-6).then(|| rect.center() + egui::vec2((focal * q.x / z) as f32, (focal * q.y / z) as f32) * 0.5)
+    };
+    for (p, colour) in &scene.points {
+        if let Some(s) = project(p) {
+            painter.circle_filled(s, 1.2, *colour);
+        }
+    }
+    let truth: Vec<egui::Pos2> = scene.truth.iter().filter_map(project).collect();
+    painter.add(egui::Shape::line(truth, egui::Stroke::new(1.0, egui::Color32::from_gray(150))));
+    let size = 0.08 * scene.radius;
+    for (i, camera) in scene.cameras.iter().enumerate() {
+        let Some((centre, rotation)) = camera else { continue };
+        let highlight = i == selected;
+        let colour = if highlight { egui::Color32::YELLOW } else { egui::Color32::from_rgb(70, 190, 90) };
+        let stroke = egui::Stroke::new(if highlight { 2.0 } else { 0.8 }, colour);
+        let s = if highlight { 2.0 * size } else { size };
+        let corners: Vec<Point3<f64>> = [(-1.0, -0.75), (1.0, -0.75), (1.0, 0.75), (-1.0, 0.75)]
+            .iter()
+            .map(|&(x, y)| centre + rotation * Vector3::new(x, y, 1.5) * s)
+            .collect();
+        let (Some(c), Some(k)) = (project(centre), corners.iter().map(project).collect::<Option<Vec<_>>>()) else {
+            continue;
+        };
+        for j in 0..4 {
+            painter.line_segment([c, k[j]], stroke);
+            painter.line_segment([k[j], k[(j + 1) % 4]], stroke);
+        }
+    }
+}
