@@ -2,12 +2,10 @@
 //! an image folder or a video file.
 
 use anyhow::{Result, bail};
-use fmov_core::interop::colmap::import_colmap;
-use fmov_core::interop::images::{CameraSource, FrameSelection, import_image_folder};
-use fmov_core::interop::nerfstudio::import_transforms;
-use fmov_core::interop::video::import_video;
+use fmov_core::interop::images::{CameraSource, FrameSelection};
+use fmov_core::interop::{SourceKind, detect_source, import_source};
 use fmov_core::scan::read_camera;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -51,47 +49,20 @@ pub struct Args {
     force: bool,
 }
 
-const VIDEO_EXTENSIONS: [&str; 9] = ["mp4", "mov", "mkv", "avi", "webm", "m4v", "mpg", "mpeg", "wmv"];
-
-fn detect(source: &Path) -> Kind {
-    let ext = source.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
-    if source.is_file() {
-        return match ext.as_deref() {
-            Some("json") => Kind::Nerfstudio,
-            _ => Kind::Video,
-        };
-    }
-    if source.join("transforms.json").is_file() {
-        Kind::Nerfstudio
-    } else if ["cameras.txt", "sparse/0/cameras.txt", "sparse/cameras.txt", "cameras.bin", "sparse/0/cameras.bin"]
-        .iter()
-        .any(|f| source.join(f).is_file())
-    {
-        Kind::Colmap
-    } else if ext.as_deref().is_some_and(|e| VIDEO_EXTENSIONS.contains(&e)) {
-        Kind::Video // a missing video file: let the video import name it
-    } else {
-        Kind::Images
-    }
-}
-
 pub fn run(args: &Args) -> Result<ExitCode> {
     if !args.source.exists() {
         bail!("{}: no such file or folder", args.source.display());
     }
-    let kind = if args.format == Kind::Auto { detect(&args.source) } else { args.format };
+    let kind = match args.format {
+        Kind::Auto => detect_source(&args.source),
+        Kind::Nerfstudio => SourceKind::Nerfstudio,
+        Kind::Colmap => SourceKind::Colmap,
+        Kind::Images => SourceKind::Images,
+        Kind::Video => SourceKind::Video,
+    };
     let source = CameraSource { camera: args.camera.as_deref().map(read_camera).transpose()?, fov_deg: args.fov };
     let selection = FrameSelection { every: args.every.max(1), max_frames: args.max_frames };
-    let summary = match kind {
-        Kind::Nerfstudio => {
-            let json = if args.source.is_dir() { args.source.join("transforms.json") } else { args.source.clone() };
-            import_transforms(&json, &args.out, args.force)?
-        }
-        Kind::Colmap => import_colmap(&args.source, args.images.as_deref(), &args.out, args.force)?,
-        Kind::Images => import_image_folder(&args.source, &args.out, &source, selection, args.force)?,
-        Kind::Video => import_video(&args.source, &args.out, &source, selection, args.force)?,
-        Kind::Auto => unreachable!("resolved above"),
-    };
+    let summary = import_source(&args.source, kind, &args.out, args.images.as_deref(), &source, selection, args.force)?;
     for w in &summary.warnings {
         eprintln!("warning: {w}");
     }

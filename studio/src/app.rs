@@ -43,6 +43,9 @@ pub struct StudioApp {
     scene: Option<Scene>,
     orbit: Orbit,
     tab: Tab,
+    /// Frame view zoom (1: the frame fits) and pan, in screen points.
+    zoom: f32,
+    pan: egui::Vec2,
 }
 
 /// What the central area shows.
@@ -84,9 +87,45 @@ impl StudioApp {
             scene: None,
             orbit: Orbit::default(),
             tab: Tab::Frame,
+            zoom: 1.0,
+            pan: egui::Vec2::ZERO,
         };
+        // Reopening a scan reopens its last result (the project lives in SCAN/studio/).
+        if let Ok(scan) = &app.scan
+            && let Some(outcome) = jobs::load_outcome(&scan.root.join(STUDIO_FOLDER).join("result"), scan.len())
+        {
+            let truth = scan.gt_poses().ok().flatten();
+            app.scene = Some(Scene::new(&outcome.mesh, &outcome.poses, truth.as_deref()));
+            app.log.push(format!("reopened the last result in {}", outcome.folder.display()));
+            app.result = Some(outcome);
+        }
         app.refresh_states();
         app
+    }
+
+    /// Replaces the open scan by the one at `path` (a running job is cancelled first).
+    pub fn open_scan(&mut self, path: PathBuf) {
+        self.cancel();
+        let log = std::mem::take(&mut self.log);
+        *self = Self::open(path);
+        self.log = log;
+    }
+
+    /// Imports `source` (image folder, video, transforms.json, COLMAP model) into a new scan folder
+    /// beside it, in the background, then opens it.
+    pub fn import(&mut self, source: PathBuf) {
+        if self.job.is_some() {
+            self.log.push("busy: wait for the running job or cancel it".into());
+            return;
+        }
+        let stem = source.file_stem().map_or_else(|| "import".into(), |s| s.to_string_lossy().into_owned());
+        let parent = source.parent().unwrap_or(Path::new("."));
+        let out = (0..)
+            .map(|i| parent.join(if i == 0 { format!("{stem}_scan") } else { format!("{stem}_scan{i}") }))
+            .find(|p| !p.exists())
+            .unwrap_or_else(|| parent.join(format!("{stem}_scan")));
+        self.phase = format!("importing {}", source.display());
+        self.job = Some(jobs::import(source, out));
     }
 
     pub fn frame(&self) -> usize {
@@ -199,6 +238,7 @@ impl StudioApp {
         let Some(job) = &mut self.job else { return };
         let events = job.poll();
         let finished = job.finished();
+        let mut open_after = None;
         for event in events {
             match event {
                 Event::Progress { done, total } => self.progress = Some((done, total)),
@@ -231,12 +271,24 @@ impl StudioApp {
                     }
                     Err(e) => self.log.push(format!("error: {e}")),
                 },
+                Event::ImportDone(r) => match r {
+                    Ok((scan, warnings)) => {
+                        self.log.extend(warnings.into_iter().map(|w| format!("warning: {w}")));
+                        self.log
+                            .push(format!("imported into {}: click on the object to make its masks", scan.display()));
+                        open_after = Some(scan);
+                    }
+                    Err(e) => self.log.push(format!("error: {e}")),
+                },
             }
         }
         if finished {
             self.job = None;
             self.phase.clear();
             self.progress = None;
+        }
+        if let Some(scan) = open_after {
+            self.open_scan(scan);
         }
     }
 
@@ -282,6 +334,28 @@ impl StudioApp {
                     .file_name()
                     .map_or_else(|| self.scan_path.display().to_string(), |n| n.to_string_lossy().into_owned());
                 ui.label(name).on_hover_text(self.scan_path.display().to_string());
+                ui.separator();
+                if ui.button("Open scan…").clicked()
+                    && let Some(folder) = rfd::FileDialog::new().set_title("Open a scan folder").pick_folder()
+                {
+                    self.open_scan(folder);
+                }
+                if ui
+                    .button("Import images…")
+                    .on_hover_text("an image folder, a transforms.json dataset or a COLMAP model")
+                    .clicked()
+                    && let Some(folder) = rfd::FileDialog::new().set_title("Import a folder of images").pick_folder()
+                {
+                    self.import(folder);
+                }
+                if ui.button("Import video…").clicked()
+                    && let Some(file) = rfd::FileDialog::new()
+                        .set_title("Import a video")
+                        .add_filter("video", &["mp4", "mov", "mkv", "avi", "webm", "m4v"])
+                        .pick_file()
+                {
+                    self.import(file);
+                }
             });
         });
         egui::Panel::bottom("log").show(ui, |ui| {
@@ -300,6 +374,12 @@ impl StudioApp {
                 ui.horizontal(|ui| {
                     ui.selectable_value(&mut self.tab, Tab::Frame, "Frame");
                     ui.add_enabled_ui(self.scene.is_some(), |ui| ui.selectable_value(&mut self.tab, Tab::View3d, "3D"));
+                    if self.tab == Tab::Frame && self.zoom > 1.0 && ui.button("Fit").clicked() {
+                        self.zoom = 1.0;
+                    }
+                    if self.tab == Tab::Frame {
+                        ui.weak("left click: object · right click: not object · Ctrl+Z: undo · scroll: zoom · middle drag: pan");
+                    }
                 });
                 match (&self.tab, &self.scene) {
                     (Tab::View3d, Some(scene)) => crate::view3d::show(ui, scene, &mut self.orbit, self.frame),
@@ -377,9 +457,20 @@ impl StudioApp {
                 });
             }
             let target = result.folder.join("export.glb");
-            if ui.button("Export GLB").clicked() {
-                self.export_mesh(&target);
-            }
+            ui.horizontal(|ui| {
+                if ui.button("Export GLB").on_hover_text(target.display().to_string()).clicked() {
+                    self.export_mesh(&target);
+                }
+                if ui.button("Export as…").clicked()
+                    && let Some(path) = rfd::FileDialog::new()
+                        .set_title("Export the mesh")
+                        .set_file_name("mesh.glb")
+                        .add_filter("mesh", &["glb", "ply", "obj"])
+                        .save_file()
+                {
+                    self.export_mesh(&path);
+                }
+            });
         }
     }
 
@@ -405,31 +496,44 @@ impl StudioApp {
         self.load_textures(ui.ctx());
         let Some(tex) = &self.textures else { return };
         let size = tex.image.size_vec2();
-        let scale = (ui.available_width() / size.x).min(ui.available_height() / size.y).min(4.0);
-        let (rect, response) = ui.allocate_exact_size(size * scale, egui::Sense::click());
-        ui.painter().image(
-            tex.image.id(),
-            rect,
-            egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
-            egui::Color32::WHITE,
-        );
+        // The frame fits the area at zoom 1; scrolling zooms about the cursor, a middle drag pans.
+        let (area, response) = ui.allocate_exact_size(ui.available_size(), egui::Sense::click_and_drag());
+        let fit = (area.width() / size.x).min(area.height() / size.y);
+        if response.hovered() {
+            let scroll = ui.input(|i| i.smooth_scroll_delta.y);
+            if scroll != 0.0
+                && let Some(cursor) = response.hover_pos()
+            {
+                let old = fit * self.zoom;
+                let origin = area.center() - size * old / 2.0 + self.pan;
+                let under = (cursor - origin) / old;
+                self.zoom = (self.zoom * (scroll * 0.003).exp()).clamp(1.0, 16.0);
+                let new = fit * self.zoom;
+                self.pan = cursor - under * new - (area.center() - size * new / 2.0);
+            }
+        }
+        if response.dragged_by(egui::PointerButton::Middle) {
+            self.pan += response.drag_delta();
+        }
+        if self.zoom <= 1.0 {
+            self.pan = egui::Vec2::ZERO;
+        }
+        let scale = fit * self.zoom;
+        let rect = egui::Rect::from_min_size(area.center() - size * scale / 2.0 + self.pan, size * scale);
+        let painter = ui.painter_at(area);
+        let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
+        painter.image(tex.image.id(), rect, uv, egui::Color32::WHITE);
         if let Some(mask) = &tex.mask {
-            ui.painter().image(
-                mask.id(),
-                rect,
-                egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0)),
-                egui::Color32::WHITE,
-            );
+            painter.image(mask.id(), rect, uv, egui::Color32::WHITE);
         }
         for c in self.frame_clicks() {
             let p = rect.min + egui::vec2(c.x, c.y) * scale;
             let colour = if c.positive { egui::Color32::GREEN } else { egui::Color32::RED };
-            ui.painter().circle_filled(p, 5.0, colour);
+            painter.circle_filled(p, 5.0, colour);
         }
         response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Button, true, "frame view"));
-        let to_image = |pos: egui::Pos2| (pos - rect.min) / scale;
-        if let Some(pos) = response.interact_pointer_pos() {
-            let p = to_image(pos);
+        if let Some(pos) = response.interact_pointer_pos().filter(|p| rect.contains(*p)) {
+            let p = (pos - rect.min) / scale;
             if response.clicked() {
                 self.click(p.x, p.y, true);
             } else if response.secondary_clicked() {

@@ -2,6 +2,8 @@
 //! channel the UI polls once per frame, so the UI thread never waits for the engine.
 
 use fmov_core::eval::{EvalOptions, Metrics, evaluate_folder};
+use fmov_core::interop::images::{CameraSource, FrameSelection};
+use fmov_core::interop::{detect_source, import_source};
 use fmov_core::masks::Click;
 use fmov_core::masks::propagate::masks_from_clicks;
 use fmov_core::masks::segment::GraphCutSegmenter;
@@ -32,6 +34,8 @@ pub enum Event {
     Warning(String),
     MasksDone(Result<String, String>),
     ReconstructionDone(Result<Box<Outcome>, String>),
+    /// The new scan folder, and the import's warnings.
+    ImportDone(Result<(PathBuf, Vec<String>), String>),
 }
 
 /// A finished reconstruction, as the UI shows it.
@@ -82,7 +86,8 @@ impl Job {
     /// Events that arrived since the last call (never blocks).
     pub fn poll(&mut self) -> Vec<Event> {
         let events: Vec<Event> = self.events.try_iter().collect();
-        if events.iter().any(|e| matches!(e, Event::MasksDone(_) | Event::ReconstructionDone(_))) {
+        if events.iter().any(|e| matches!(e, Event::MasksDone(_) | Event::ReconstructionDone(_) | Event::ImportDone(_)))
+        {
             self.finished = true;
         }
         events
@@ -111,6 +116,26 @@ pub fn track_masks(scan: Scan, frame: usize, clicks: Vec<Click>) -> Job {
             .map_err(|e| e.to_string());
         let _ = tx.send(Event::MasksDone(result));
     })
+}
+
+/// Makes a new scan folder `out` from an image folder, a video, a transforms.json dataset or a COLMAP
+/// model. Images without EXIF get a 60-degree field-of-view guess, with a warning that says so.
+pub fn import(source: PathBuf, out: PathBuf) -> Job {
+    Job::spawn("import", move |tx, _cancel| {
+        let kind = detect_source(&source);
+        let camera = CameraSource { camera: None, fov_deg: Some(60.0) };
+        let result = import_source(&source, kind, &out, None, &camera, FrameSelection::default(), false)
+            .map(|summary| (out.clone(), summary.warnings))
+            .map_err(|e| e.to_string());
+        let _ = tx.send(Event::ImportDone(result));
+    })
+}
+
+/// A result folder the studio wrote before (mesh.glb + poses.json), for reopening a project.
+pub fn load_outcome(folder: &std::path::Path, frames: usize) -> Option<Outcome> {
+    let mesh = TriMesh::load(&folder.join("mesh.glb")).ok()?;
+    let poses = fmov_core::scan::read_poses(&folder.join("poses.json")).ok()?;
+    (poses.len() == frames).then(|| Outcome { mesh, poses, folder: folder.to_path_buf(), wall_s: 0.0, metrics: None })
 }
 
 /// Reconstructs `scan` and writes mesh.glb / mesh.ply / poses.json into `folder`.

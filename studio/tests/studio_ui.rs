@@ -92,10 +92,11 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     h.snapshot("opened_without_masks");
 
     // A left click on the object in the frame view seeds the mask; the tracker carries it through.
+    // The frame is fitted and centred in the view.
     let view = h.get_by_label("frame view").rect();
     let (cx, cy) = object_centre();
-    let scale = view.width() / 480.0;
-    let pos = view.min + egui::vec2(cx, cy) * scale;
+    let scale = (view.width() / 480.0).min(view.height() / 360.0);
+    let pos = view.center() + (egui::vec2(cx, cy) - egui::vec2(240.0, 180.0)) * scale;
     h.hover_at(pos);
     h.event(egui::Event::PointerButton {
         pos,
@@ -151,6 +152,40 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     assert!(exported.is_file(), "{:?}", h.state().log());
     let mesh = fmov_core::mesh::TriMesh::load(&exported).expect("the exported GLB loads");
     assert!(mesh.triangles.len() > 1000 && mesh.colors.is_some());
+
+    // An export path that cannot be written is reported, and nothing else changes.
+    h.state_mut().export_mesh(Path::new("/nonexistent/folder/mesh.glb"));
+    assert!(h.state().log().last().is_some_and(|l| l.starts_with("error: export failed")), "{:?}", h.state().log());
+
+    // Reopening the scan reopens the project where it was left: clicks, masks and the last result.
+    let reopened = StudioApp::open(scan.clone());
+    assert_eq!(reopened.result().map(|r| r.poses.iter().flatten().count()), Some(60));
+    assert_eq!(reopened.cameras_in_view(), 60);
+}
+
+#[test]
+fn importing_an_image_folder_opens_the_new_scan() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let photos = tmp.path().join("photos");
+    copy_dir(&fmov_studio::demo_scan().join("frames"), &photos);
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir_all(&empty).expect("mkdir");
+    let mut h = harness(demo_copy(tmp.path(), true));
+    h.run();
+
+    // A folder with no images: a clear message, and the open scan stays.
+    h.state_mut().import(empty.clone());
+    wait_idle(&mut h, Duration::from_secs(30));
+    let log = h.state().log().join("\n");
+    assert!(log.contains("holds no images") && log.contains("empty"), "{log}");
+
+    h.state_mut().import(photos);
+    wait_idle(&mut h, Duration::from_secs(120));
+    let log = h.state().log().join("\n");
+    assert!(log.contains("uncalibrated"), "no EXIF: the 60-degree guess is announced: {log}");
+    let scan = tmp.path().join("photos_scan");
+    assert_eq!(fmov_core::scan::Scan::open(&scan).expect("the new scan").len(), 60);
+    h.get_by_label("photos_scan");
 }
 
 #[test]

@@ -37,6 +37,62 @@ pub enum InteropError {
     Scan(#[from] ScanError),
 }
 
+/// What a source to import is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SourceKind {
+    /// `transforms.json` (the file or its folder).
+    Nerfstudio,
+    /// A COLMAP text model (its folder, or a dataset folder with `sparse/0/`).
+    Colmap,
+    Images,
+    Video,
+}
+
+const VIDEO_EXTENSIONS: [&str; 9] = ["mp4", "mov", "mkv", "avi", "webm", "m4v", "mpg", "mpeg", "wmv"];
+
+/// Decides from the path: a .json file or a folder with transforms.json, a folder with a COLMAP
+/// model, a video file (any other file), else an image folder.
+pub fn detect_source(source: &Path) -> SourceKind {
+    let ext = source.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    if source.is_file() {
+        return if ext.as_deref() == Some("json") { SourceKind::Nerfstudio } else { SourceKind::Video };
+    }
+    if source.join("transforms.json").is_file() {
+        SourceKind::Nerfstudio
+    } else if ["cameras.txt", "sparse/0/cameras.txt", "sparse/cameras.txt", "cameras.bin", "sparse/0/cameras.bin"]
+        .iter()
+        .any(|f| source.join(f).is_file())
+    {
+        SourceKind::Colmap
+    } else if ext.as_deref().is_some_and(|e| VIDEO_EXTENSIONS.contains(&e)) {
+        SourceKind::Video // a video file that is not there: the video import names it
+    } else {
+        SourceKind::Images
+    }
+}
+
+/// Imports `source` of `kind` into a new scan folder `out`. `images` is the COLMAP image folder
+/// (default: the dataset's `images/`); `camera` and `selection` apply to image folders and videos.
+pub fn import_source(
+    source: &Path,
+    kind: SourceKind,
+    out: &Path,
+    images: Option<&Path>,
+    camera: &images::CameraSource,
+    selection: images::FrameSelection,
+    overwrite: bool,
+) -> Result<nerfstudio::ImportSummary, InteropError> {
+    match kind {
+        SourceKind::Nerfstudio => {
+            let json = if source.is_dir() { source.join("transforms.json") } else { source.to_path_buf() };
+            nerfstudio::import_transforms(&json, out, overwrite)
+        }
+        SourceKind::Colmap => colmap::import_colmap(source, images, out, overwrite),
+        SourceKind::Images => images::import_image_folder(source, out, camera, selection, overwrite),
+        SourceKind::Video => video::import_video(source, out, camera, selection, overwrite),
+    }
+}
+
 pub(crate) fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> InteropError + '_ {
     move |source| InteropError::Io { path: path.to_path_buf(), source }
 }
