@@ -33,6 +33,8 @@ pub struct StudioApp {
     job: Option<Job>,
     progress: Option<(usize, usize)>,
     phase: String,
+    phase_started: std::time::Instant,
+    thumbnails: Vec<Option<egui::TextureHandle>>,
     losses: Vec<[f64; 2]>,
     steps: usize,
     mode: Mode,
@@ -78,6 +80,8 @@ impl StudioApp {
             job: None,
             progress: None,
             phase: String::new(),
+            phase_started: std::time::Instant::now(),
+            thumbnails: Vec::new(),
             losses: Vec::new(),
             steps: 0,
             mode: if has_gt { Mode::KnownPoses } else { Mode::PoseFree },
@@ -222,6 +226,7 @@ impl StudioApp {
         };
         self.losses.clear();
         self.phase = "starting".into();
+        self.phase_started = std::time::Instant::now();
         let folder = scan.root.join(STUDIO_FOLDER).join("result");
         let request = ReconstructionRequest { mode: self.mode, steps: self.steps };
         self.job = Some(jobs::reconstruct(scan, request, folder));
@@ -245,10 +250,13 @@ impl StudioApp {
                 Event::Phase(p) => {
                     self.phase = p;
                     self.progress = None;
+                    self.phase_started = std::time::Instant::now();
                 }
                 Event::Step(s) => {
                     self.losses.push([self.losses.len() as f64, f64::from(s.loss)]);
-                    self.progress = Some((s.step + 1, 0));
+                    if self.progress.is_none_or(|(_, total)| total == 0) {
+                        self.progress = Some((s.step + 1, 0));
+                    }
                 }
                 Event::Warning(w) => self.log.push(format!("warning: {w}")),
                 Event::MasksDone(r) => {
@@ -418,12 +426,15 @@ impl StudioApp {
         });
         if let Some(job) = &self.job {
             ui.label(format!("{}: {}", job.label, self.phase));
+            let elapsed = self.phase_started.elapsed().as_secs_f64();
             match self.progress {
                 Some((done, total)) if total > 0 => {
                     ui.add(egui::ProgressBar::new(done as f32 / total as f32).text(format!("{done} / {total}")));
+                    let eta = elapsed / done.max(1) as f64 * total.saturating_sub(done) as f64;
+                    ui.label(format!("{elapsed:.0} s, about {eta:.0} s left"));
                 }
                 Some((step, _)) => {
-                    ui.label(format!("step {step}"));
+                    ui.label(format!("step {step}, {elapsed:.0} s"));
                 }
                 None => {}
             }
@@ -487,6 +498,11 @@ impl StudioApp {
             }
             self.select_frame(frame);
         });
+        self.load_thumbnails(ui.ctx());
+        if let Some(i) = crate::timeline::thumbnails(ui, &self.thumbnails) {
+            let frames = crate::timeline::thumbnail_frames(self.states.len());
+            self.select_frame(frames[i]);
+        }
         if let Some(frame) = crate::timeline::strip(ui, &self.states, self.frame) {
             self.select_frame(frame);
         }
@@ -542,6 +558,24 @@ impl StudioApp {
         }
         if ui.input(|i| i.modifiers.command && i.key_pressed(egui::Key::Z)) {
             self.undo_click();
+        }
+    }
+
+    /// Loads a few missing timeline thumbnails per pass, so that opening a long scan never stalls the UI.
+    fn load_thumbnails(&mut self, ctx: &egui::Context) {
+        let Ok(scan) = &self.scan else { return };
+        let wanted = crate::timeline::thumbnail_frames(scan.len());
+        if self.thumbnails.len() != wanted.len() {
+            self.thumbnails = vec![None; wanted.len()];
+        }
+        let missing: Vec<usize> = (0..wanted.len()).filter(|&i| self.thumbnails[i].is_none()).take(2).collect();
+        for i in missing {
+            let Ok(image) = scan.load_frame(wanted[i]) else { continue };
+            let small = image::imageops::thumbnail(&image, 96, 96 * image.height() / image.width().max(1));
+            let colour = egui::ColorImage::from_rgb([small.width() as usize, small.height() as usize], small.as_raw());
+            self.thumbnails[i] =
+                Some(ctx.load_texture(format!("thumb {}", wanted[i]), colour, egui::TextureOptions::LINEAR));
+            ctx.request_repaint();
         }
     }
 

@@ -168,7 +168,15 @@ fn run_reconstruction(
     tx: &Sender<Event>,
     cancel: &AtomicBool,
 ) -> anyhow::Result<Meshed> {
+    // Known-pose training has a fixed number of steps: report them as progress (for the ETA).
+    let total_steps = match request.mode {
+        Mode::KnownPoses => Some(if request.steps > 0 { request.steps } else { Preset::Fast.config().steps }),
+        Mode::PoseFree => None,
+    };
     let mut progress = |p: Progress| {
+        if let (Progress::Step(s), Some(total)) = (&p, total_steps) {
+            let _ = tx.send(Event::Progress { done: s.step + 1, total });
+        }
         let _ = tx.send(match p {
             Progress::Phase(name) => Event::Phase(name.to_string()),
             Progress::Step(s) => Event::Step(s),

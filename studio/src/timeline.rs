@@ -66,3 +66,40 @@ pub fn strip(ui: &mut egui::Ui, states: &[FrameState], current: usize) -> Option
     }
     None
 }
+
+/// How many thumbnails the timeline shows: one per frame up to 16, else 16 evenly spread.
+const THUMBNAILS: usize = 16;
+
+/// The frames that get a thumbnail.
+pub fn thumbnail_frames(frames: usize) -> Vec<usize> {
+    if frames <= THUMBNAILS {
+        return (0..frames).collect();
+    }
+    (0..THUMBNAILS).map(|i| i * (frames - 1) / (THUMBNAILS - 1)).collect()
+}
+
+/// Draws the thumbnail row (missing ones as grey boxes); returns the index of a clicked thumbnail.
+pub fn thumbnails(ui: &mut egui::Ui, textures: &[Option<egui::TextureHandle>]) -> Option<usize> {
+    let frames_total = textures.len();
+    let mut clicked = None;
+    let width = ui.available_width() / frames_total.max(1) as f32 - ui.spacing().item_spacing.x;
+    let size = egui::vec2(width.max(8.0), width.max(8.0) * 0.75);
+    ui.horizontal(|ui| {
+        for (i, tex) in textures.iter().enumerate() {
+            let (rect, response) = ui.allocate_exact_size(size, egui::Sense::click());
+            match tex {
+                Some(t) => {
+                    let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
+                    ui.painter().image(t.id(), rect, uv, egui::Color32::WHITE);
+                }
+                None => {
+                    ui.painter().rect_filled(rect, 2.0, egui::Color32::from_gray(60));
+                }
+            }
+            if response.clicked() {
+                clicked = Some(i);
+            }
+        }
+    });
+    clicked
+}

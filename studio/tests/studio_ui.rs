@@ -37,7 +37,8 @@ fn harness(scan: PathBuf) -> Harness<'static, StudioApp> {
 
 /// A harness that records how long each of the app's UI passes takes (the UI thread's own work).
 fn timed_harness(scan: PathBuf, times: Rc<RefCell<Vec<Duration>>>) -> Harness<'static, StudioApp> {
-    Harness::builder().with_size(egui::vec2(1280.0, 800.0)).wgpu().build_ui_state(
+    // Thumbnails load a few per pass, so the UI settles in up to ~10 passes.
+    Harness::builder().with_size(egui::vec2(1280.0, 800.0)).with_max_steps(16).wgpu().build_ui_state(
         move |ui, app: &mut StudioApp| {
             let t0 = Instant::now();
             app.ui(ui);
