@@ -10,6 +10,15 @@ fn small_scan(dir: &Path) {
     synth_mustard(dir, &["--frames", "8", "--width", "160", "--height", "120", "--focal", "160", "--seed", "4"]);
 }
 
+/// `fmov export SCAN/gt --format FORMAT --scan SCAN --to TO EXTRA...`, which must succeed.
+fn export_gt(scan: &Path, format: &str, to: &Path, extra: &[&str]) {
+    let gt = scan.join("gt");
+    let mut args = vec!["export", path_str(&gt), "--format", format, "--scan", path_str(scan), "--to", path_str(to)];
+    args.extend_from_slice(extra);
+    let o = fmov(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
 fn poses(path: &Path) -> Vec<[[f64; 4]; 4]> {
     let v = read_json(path);
     serde_json::from_value(v["object_to_camera"].clone()).expect("4 x 4 poses")
@@ -56,17 +65,7 @@ fn nerfstudio_transforms_round_trip_gives_the_same_scan() {
     let scan = tmp.path().join("scan");
     small_scan(&scan);
     let ns = tmp.path().join("ns");
-    let o = fmov(&[
-        "export",
-        path_str(&scan.join("gt")),
-        "--format",
-        "nerfstudio",
-        "--scan",
-        path_str(&scan),
-        "--to",
-        path_str(&ns),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    export_gt(&scan, "nerfstudio", &ns, &[]);
     let t = read_json(&ns.join("transforms.json"));
     assert_eq!(t["frames"].as_array().expect("frames").len(), 8);
     assert_eq!(t["unit"], "metre", "a scan's gt/ is metric");
@@ -94,17 +93,7 @@ fn colmap_export_is_read_by_pycolmap_and_imports_back() {
     let scan = tmp.path().join("scan");
     small_scan(&scan);
     let col = tmp.path().join("colmap");
-    let o = fmov(&[
-        "export",
-        path_str(&scan.join("gt")),
-        "--format",
-        "colmap",
-        "--scan",
-        path_str(&scan),
-        "--to",
-        path_str(&col),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    export_gt(&scan, "colmap", &col, &[]);
     let model = col.join("sparse/0");
     for f in ["cameras.txt", "images.txt", "points3D.txt"] {
         assert!(model.join(f).is_file(), "{f}");
@@ -227,17 +216,7 @@ fn bad_imports_name_the_file_and_the_fix() {
     let scan = tmp.path().join("scan");
     small_scan(&scan);
     let col = tmp.path().join("colmap");
-    let o = fmov(&[
-        "export",
-        path_str(&scan.join("gt")),
-        "--format",
-        "colmap",
-        "--scan",
-        path_str(&scan),
-        "--to",
-        path_str(&col),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    export_gt(&scan, "colmap", &col, &[]);
     let out = |name: &str| tmp.path().join(name);
 
     // An unknown camera model.
@@ -255,17 +234,7 @@ fn bad_imports_name_the_file_and_the_fix() {
 
     // transforms.json with a missing image, and one that is not JSON.
     let ns = tmp.path().join("ns");
-    let o = fmov(&[
-        "export",
-        path_str(&scan.join("gt")),
-        "--format",
-        "nerfstudio",
-        "--scan",
-        path_str(&scan),
-        "--to",
-        path_str(&ns),
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    export_gt(&scan, "nerfstudio", &ns, &[]);
     std::fs::remove_file(ns.join("images/000005.png")).expect("remove");
     let err = assert_clean_failure(&fmov(&["import", path_str(&ns), "--out", path_str(&out("c"))]));
     assert!(err.contains("transforms.json") && err.contains("000005"), "{err}");
@@ -300,19 +269,7 @@ fn object_size_scales_an_export_to_metres() {
     };
     let longest = (hi - lo).amax();
     let size = format!("{}", 2000.0 * longest);
-    let o = fmov(&[
-        "export",
-        path_str(&scan.join("gt")),
-        "--format",
-        "nerfstudio",
-        "--scan",
-        path_str(&scan),
-        "--to",
-        path_str(&ns),
-        "--object-size",
-        &size,
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    export_gt(&scan, "nerfstudio", &ns, &["--object-size", &size]);
     let t = read_json(&ns.join("transforms.json"));
     assert_eq!(t["unit"], "metre");
     let gt = poses(&scan.join("gt/poses.json"));
@@ -325,9 +282,10 @@ fn object_size_scales_an_export_to_metres() {
     for k in 0..3 {
         assert!((m[k][3] - 2.0 * c[k]).abs() < 1e-9, "camera centre scaled by 2: {} vs {}", m[k][3], 2.0 * c[k]);
     }
+    let gt = scan.join("gt");
     let err = assert_clean_failure(&fmov(&[
         "export",
-        path_str(&scan.join("gt")),
+        path_str(&gt),
         "--format",
         "colmap",
         "--scan",

@@ -11,7 +11,7 @@ use crate::field::fields::{EvalScratch, Fields};
 use crate::mesh::atlas::{self, AtlasError};
 use crate::mesh::{TriMesh, bake};
 use crate::scan::{Scan, ScanError};
-use crate::synth::raster::rasterise;
+use crate::synth::raster::{rasterise, unoccluded};
 use crate::synth::texture::sample_bilinear;
 use crate::train::data::Normalisation;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
@@ -122,13 +122,7 @@ fn blend_views(views: &[View], camera: &Camera, p: &Point3<f64>, n: &Vector3<f64
         if !camera.contains(pixel) || !inside_mask(v.mask.as_ref(), pixel) {
             continue;
         }
-        // The z-buffer is a pinhole one: look it up where the undistorted point falls.
-        let (ux, uy) = ((k.fx * x.x / x.z + k.cx).round(), (k.fy * x.y / x.z + k.cy).round());
-        if ux < 0.0 || uy < 0.0 || ux >= f64::from(k.width) || uy >= f64::from(k.height) {
-            continue;
-        }
-        let z = f64::from(v.depth[(uy as u32 * k.width + ux as u32) as usize]);
-        if x.z > z * (1.0 + DEPTH_TOLERANCE) {
+        if !unoccluded(&v.depth, &k, &x, DEPTH_TOLERANCE) {
             continue;
         }
         let w = cos.powi(COSINE_POWER);

@@ -11,7 +11,7 @@ use super::{InteropError, io_error};
 use crate::camera::{Camera, Distortion, Intrinsics};
 use crate::mesh::{LengthUnit, TriMesh};
 use crate::scan::{Scan, ScanWriter};
-use crate::synth::raster::rasterise;
+use crate::synth::raster::{rasterise, unoccluded};
 use nalgebra::{Isometry3, Point2, Quaternion, Translation3, UnitQuaternion};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -82,13 +82,7 @@ pub fn write_colmap(
             if mask.as_ref().is_some_and(|m| m.get_pixel(px.min(k.width - 1), py.min(k.height - 1)).0[0] <= 127) {
                 continue;
             }
-            // The z-buffer is a pinhole one: look it up where the undistorted point falls.
-            let (ux, uy) = ((k.fx * x.x / x.z + k.cx).round(), (k.fy * x.y / x.z + k.cy).round());
-            if ux < 0.0 || uy < 0.0 || ux >= f64::from(k.width) || uy >= f64::from(k.height) {
-                continue;
-            }
-            let z = f64::from(depth.depth[(uy as u32 * k.width + ux as u32) as usize]);
-            if x.z > z * 1.01 + 1e-4 * z.abs().max(1e-3) {
+            if !unoccluded(&depth.depth, &k, &x, 0.01) {
                 continue; // hidden behind another part of the mesh
             }
             tracks[p].push((image + 1, points2d[image].len()));

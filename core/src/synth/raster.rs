@@ -74,6 +74,21 @@ pub fn rasterise(mesh: &TriMesh, object_to_camera: &Isometry3<f64>, k: &Intrinsi
     g
 }
 
+/// Whether camera-frame point `x` is not hidden in the z-buffer `depth` (from `rasterise` with `k`):
+/// no further behind the nearest surface at its pixel than `tolerance` times its depth. The z-buffer is
+/// a pinhole one, so a distorted camera's point is looked up where the undistorted projection falls.
+pub fn unoccluded(depth: &[f32], k: &Intrinsics, x: &Point3<f64>, tolerance: f64) -> bool {
+    if x.z <= NEAR {
+        return false;
+    }
+    let (ux, uy) = ((k.fx * x.x / x.z + k.cx).round(), (k.fy * x.y / x.z + k.cy).round());
+    if ux < 0.0 || uy < 0.0 || ux >= f64::from(k.width) || uy >= f64::from(k.height) {
+        return false;
+    }
+    let z = f64::from(depth[(uy as u32 * k.width + ux as u32) as usize]);
+    x.z <= z * (1.0 + tolerance)
+}
+
 fn edge(a: (f64, f64), b: (f64, f64), p: (f64, f64)) -> f64 {
     (b.0 - a.0) * (p.1 - a.1) - (b.1 - a.1) * (p.0 - a.0)
 }
