@@ -106,6 +106,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             }
         }
         Progress::Warning(w) => bar.suspend(|| eprintln!("warning: {w}")),
+        Progress::Frames(_) => {}
     };
     let checkpoint = args.out.join("checkpoint.bin");
     let result = reconstruct_known_poses(&scan, config.clone(), Some(&checkpoint), &mut on_progress, &cancel)?;
@@ -210,6 +211,9 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
             }
         }
         Progress::Warning(w) => bar.suspend(|| eprintln!("{w}")),
+        Progress::Frames(f) => bar.suspend(|| {
+            eprintln!("frame {} of {}: colour {:.3}, match {:.1} px", f.added, f.total, f.colour_l1, f.match_px)
+        }),
     };
     let (result, written) =
         crate::pose_free::run_and_write(scan, &config, None, &args.out, &args.output, &mut on_progress, &cancel)?;

@@ -68,6 +68,23 @@ pub enum Progress {
     Phase(&'static str),
     Step(StepStats),
     Warning(String),
+    /// Pose-free progressive training added a frame (group): for live views of the poses and shape.
+    Frames(Box<FramesProgress>),
+}
+
+/// Where progressive training stands after adding a group of frames.
+#[derive(Debug, Clone)]
+pub struct FramesProgress {
+    /// Frames added so far, of `total` usable ones.
+    pub added: usize,
+    pub total: usize,
+    pub colour_l1: f32,
+    pub match_px: f32,
+    /// Per frame of the scan: object (normalised units) -> that frame's ray camera (its virtual
+    /// camera, or the real one without), for the frames added so far.
+    pub virtual_poses: Vec<Option<Isometry3<f64>>>,
+    /// The current shape every few frames (normalised units), else None.
+    pub preview: Option<TriMesh>,
 }
 
 #[derive(Debug, Clone, Serialize)]

@@ -43,6 +43,8 @@ pub struct StudioApp {
     log: Vec<String>,
     playing: bool,
     scene: Option<Scene>,
+    /// The last shape progressive training sent (normalised units).
+    preview_mesh: Option<fmov_core::mesh::TriMesh>,
     orbit: Orbit,
     tab: Tab,
     /// Frame view zoom (1: the frame fits) and pan, in screen points.
@@ -89,6 +91,7 @@ impl StudioApp {
             log: Vec::new(),
             playing: false,
             scene: None,
+            preview_mesh: None,
             orbit: Orbit::default(),
             tab: Tab::Frame,
             zoom: 1.0,
@@ -134,6 +137,11 @@ impl StudioApp {
 
     pub fn frame(&self) -> usize {
         self.frame
+    }
+
+    /// (done, total) of the running job's current phase (total 0: unknown).
+    pub fn progress(&self) -> Option<(usize, usize)> {
+        self.progress
     }
 
     pub fn busy(&self) -> bool {
@@ -225,6 +233,7 @@ impl StudioApp {
             }
         };
         self.losses.clear();
+        self.preview_mesh = None;
         self.phase = "starting".into();
         self.phase_started = std::time::Instant::now();
         let folder = scan.root.join(STUDIO_FOLDER).join("result");
@@ -259,6 +268,14 @@ impl StudioApp {
                     }
                 }
                 Event::Warning(w) => self.log.push(format!("warning: {w}")),
+                Event::Frames(f) => {
+                    self.progress = Some((f.added, f.total));
+                    if let Some(mesh) = f.preview {
+                        self.preview_mesh = Some(mesh);
+                    }
+                    let mesh = self.preview_mesh.clone().unwrap_or_default();
+                    self.scene = Some(Scene::live(&mesh, &f.virtual_poses));
+                }
                 Event::MasksDone(r) => {
                     self.log.push(r.unwrap_or_else(|e| format!("error: {e}")));
                     self.reload_scan();
@@ -420,12 +437,20 @@ impl StudioApp {
             if ui.add_enabled(idle, egui::Button::new("Reconstruct")).clicked() {
                 self.start_reconstruction();
             }
+            let paused = self.job.as_ref().is_some_and(Job::paused);
+            let reconstructing = self.job.as_ref().is_some_and(|j| j.label == "reconstruction");
+            if ui.add_enabled(reconstructing, egui::Button::new(if paused { "Resume" } else { "Pause" })).clicked()
+                && let Some(job) = &self.job
+            {
+                job.set_paused(!paused);
+            }
             if ui.add_enabled(!idle, egui::Button::new("Cancel")).clicked() {
                 self.cancel();
             }
         });
         if let Some(job) = &self.job {
-            ui.label(format!("{}: {}", job.label, self.phase));
+            let state = if job.paused() { " (paused)" } else { "" };
+            ui.label(format!("{}: {}{state}", job.label, self.phase));
             let elapsed = self.phase_started.elapsed().as_secs_f64();
             match self.progress {
                 Some((done, total)) if total > 0 => {

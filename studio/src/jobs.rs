@@ -12,7 +12,7 @@ use fmov_core::matching::builtin::BuiltinMatcher;
 use fmov_core::matching::{MatchConfig, MatchSet, match_scan};
 use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::{PoseFreeConfig, reconstruct_pose_free};
-use fmov_core::reconstruct::{Preset, Progress, reconstruct_known_poses};
+use fmov_core::reconstruct::{FramesProgress, Preset, Progress, reconstruct_known_poses};
 use fmov_core::scan::{Scan, write_poses_in};
 use fmov_core::train::trainer::StepStats;
 use nalgebra::Isometry3;
@@ -34,6 +34,8 @@ pub enum Event {
     Warning(String),
     MasksDone(Result<String, String>),
     ReconstructionDone(Result<Box<Outcome>, String>),
+    /// Pose-free training added frames: live poses (and sometimes a mesh preview).
+    Frames(Box<FramesProgress>),
     /// The new scan folder, and the import's warnings.
     ImportDone(Result<(PathBuf, Vec<String>), String>),
 }
@@ -71,16 +73,26 @@ pub struct Job {
     pub label: &'static str,
     events: Receiver<Event>,
     cancel: Arc<AtomicBool>,
+    pause: Arc<AtomicBool>,
     finished: bool,
 }
 
 impl Job {
-    fn spawn(label: &'static str, work: impl FnOnce(&Sender<Event>, &AtomicBool) + Send + 'static) -> Self {
+    fn spawn(label: &'static str, work: impl FnOnce(&Sender<Event>, &Controls) + Send + 'static) -> Self {
         let (tx, events) = channel();
-        let cancel = Arc::new(AtomicBool::new(false));
-        let flag = cancel.clone();
-        std::thread::spawn(move || work(&tx, &flag));
-        Self { label, events, cancel, finished: false }
+        let controls = Controls { cancel: Arc::new(AtomicBool::new(false)), pause: Arc::new(AtomicBool::new(false)) };
+        let (cancel, pause) = (controls.cancel.clone(), controls.pause.clone());
+        std::thread::spawn(move || work(&tx, &controls));
+        Self { label, events, cancel, pause, finished: false }
+    }
+
+    /// Pauses (or resumes) the job at its next step; cancelling also ends a pause.
+    pub fn set_paused(&self, paused: bool) {
+        self.pause.store(paused, Ordering::Relaxed);
+    }
+
+    pub fn paused(&self) -> bool {
+        self.pause.load(Ordering::Relaxed)
     }
 
     /// Events that arrived since the last call (never blocks).
@@ -102,10 +114,27 @@ impl Job {
     }
 }
 
+/// The flags the UI sets and a job's thread reads.
+#[derive(Debug)]
+struct Controls {
+    cancel: Arc<AtomicBool>,
+    pause: Arc<AtomicBool>,
+}
+
+impl Controls {
+    /// Blocks while paused (the engine calls progress between steps, so this holds it there).
+    fn wait_while_paused(&self) {
+        while self.pause.load(Ordering::Relaxed) && !self.cancel.load(Ordering::Relaxed) {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+}
+
 /// Segments `frame` from `clicks` and propagates the mask to the neighbouring keyframes (written into
 /// the scan's masks/, earlier masks backed up first).
 pub fn track_masks(scan: Scan, frame: usize, clicks: Vec<Click>) -> Job {
-    Job::spawn("mask tracking", move |tx, cancel| {
+    Job::spawn("mask tracking", move |tx, controls| {
+        let cancel = &*controls.cancel;
         let segmenter = GraphCutSegmenter::default();
         let tracker = BuiltinTracker::default();
         let mut progress = |done, total| {
@@ -121,7 +150,7 @@ pub fn track_masks(scan: Scan, frame: usize, clicks: Vec<Click>) -> Job {
 /// Makes a new scan folder `out` from an image folder, a video, a transforms.json dataset or a COLMAP
 /// model. Images without EXIF get a 60-degree field-of-view guess, with a warning that says so.
 pub fn import(source: PathBuf, out: PathBuf) -> Job {
-    Job::spawn("import", move |tx, _cancel| {
+    Job::spawn("import", move |tx, _controls| {
         let kind = detect_source(&source);
         let camera = CameraSource { camera: None, fov_deg: Some(60.0) };
         let result = import_source(&source, kind, &out, None, &camera, FrameSelection::default(), false)
@@ -140,9 +169,9 @@ pub fn load_outcome(folder: &std::path::Path, frames: usize) -> Option<Outcome> 
 
 /// Reconstructs `scan` and writes mesh.glb / mesh.ply / poses.json into `folder`.
 pub fn reconstruct(scan: Scan, request: ReconstructionRequest, folder: PathBuf) -> Job {
-    Job::spawn("reconstruction", move |tx, cancel| {
+    Job::spawn("reconstruction", move |tx, controls| {
         let t0 = std::time::Instant::now();
-        let result = run_reconstruction(&scan, request, &folder, tx, cancel).map(|(mesh, poses)| {
+        let result = run_reconstruction(&scan, request, &folder, tx, controls).map(|(mesh, poses)| {
             let wall_s = t0.elapsed().as_secs_f64();
             let metrics = scan.gt_poses_path().and_then(|_| {
                 let _ = tx.send(Event::Phase("scoring against the ground truth".into()));
@@ -166,14 +195,16 @@ fn run_reconstruction(
     request: ReconstructionRequest,
     folder: &std::path::Path,
     tx: &Sender<Event>,
-    cancel: &AtomicBool,
+    controls: &Controls,
 ) -> anyhow::Result<Meshed> {
+    let cancel = &*controls.cancel;
     // Known-pose training has a fixed number of steps: report them as progress (for the ETA).
     let total_steps = match request.mode {
         Mode::KnownPoses => Some(if request.steps > 0 { request.steps } else { Preset::Fast.config().steps }),
         Mode::PoseFree => None,
     };
     let mut progress = |p: Progress| {
+        controls.wait_while_paused();
         if let (Progress::Step(s), Some(total)) = (&p, total_steps) {
             let _ = tx.send(Event::Progress { done: s.step + 1, total });
         }
@@ -181,6 +212,7 @@ fn run_reconstruction(
             Progress::Phase(name) => Event::Phase(name.to_string()),
             Progress::Step(s) => Event::Step(s),
             Progress::Warning(w) => Event::Warning(w),
+            Progress::Frames(f) => Event::Frames(f),
         });
     };
     std::fs::create_dir_all(folder)?;

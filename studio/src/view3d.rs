@@ -19,6 +19,8 @@ pub struct Scene {
     truth: Vec<Point3<f64>>,
     centre: Point3<f64>,
     radius: f64,
+    /// Virtual-camera poses during training (drawn blue), rather than real-camera ones (green).
+    live: bool,
 }
 
 impl Scene {
@@ -49,9 +51,14 @@ impl Scene {
             .collect();
         let truth: Vec<Point3<f64>> =
             truth.map(|t| t.iter().map(|g| Point3::from(g.inverse().translation.vector)).collect()).unwrap_or_default();
-        let mut scene = Self { points, cameras, truth, centre: Point3::origin(), radius: 1.0 };
+        let mut scene = Self { points, cameras, truth, centre: Point3::origin(), radius: 1.0, live: false };
         scene.frame_everything();
         scene
+    }
+
+    /// What progressive training has so far: its shape and each added frame's virtual-camera pose.
+    pub fn live(mesh: &TriMesh, virtual_poses: &[Option<Isometry3<f64>>]) -> Self {
+        Self { live: true, ..Self::new(mesh, virtual_poses, None) }
     }
 
     fn frame_everything(&mut self) {
@@ -124,7 +131,11 @@ pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize
     for (i, camera) in scene.cameras.iter().enumerate() {
         let Some((centre, rotation)) = camera else { continue };
         let highlight = i == selected;
-        let colour = if highlight { egui::Color32::YELLOW } else { egui::Color32::from_rgb(70, 190, 90) };
+        let colour = match (highlight, scene.live) {
+            (true, _) => egui::Color32::YELLOW,
+            (false, true) => egui::Color32::from_rgb(80, 150, 255),
+            (false, false) => egui::Color32::from_rgb(70, 190, 90),
+        };
         let stroke = egui::Stroke::new(if highlight { 2.0 } else { 0.8 }, colour);
         let s = if highlight { 2.0 * size } else { size };
         let corners: Vec<Point3<f64>> = [(-1.0, -0.75), (1.0, -0.75), (1.0, 0.75), (-1.0, 0.75)]

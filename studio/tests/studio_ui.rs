@@ -125,6 +125,18 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     h.run_steps(2);
     assert!(h.state().busy(), "the reconstruction runs in the background");
     times.borrow_mut().clear();
+    // Pause holds the optimiser between two steps; Resume lets it go on.
+    h.get_by_label("Pause").click();
+    let settle = |h: &mut Harness<'_, StudioApp>| {
+        for _ in 0..6 {
+            std::thread::sleep(Duration::from_millis(50));
+            h.step();
+        }
+        h.state().progress()
+    };
+    let held = settle(&mut h);
+    assert_eq!(settle(&mut h), held, "no step while paused");
+    h.get_by_label("Resume").click();
     wait_idle(&mut h, Duration::from_secs(300));
     // The UI thread never waits for the optimiser: its passes stay within a 60 Hz frame meanwhile.
     let mut passes = times.borrow().clone();

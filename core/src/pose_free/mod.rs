@@ -10,7 +10,7 @@ use crate::field::fields::Fields;
 use crate::matching::MatchSet;
 use crate::mesh::{LengthUnit, TriMesh};
 use crate::pose_mlp::PoseMlpConfig;
-use crate::reconstruct::{PhaseTime, Progress, ReconstructError, extract_coloured_mesh, warn_skipped};
+use crate::reconstruct::{FramesProgress, PhaseTime, Progress, ReconstructError, extract_coloured_mesh, warn_skipped};
 use crate::scan::Scan;
 use crate::train::adam::Schedule;
 use crate::train::data::{Normalisation, RayFrame, TrainData};
@@ -171,6 +171,8 @@ impl PoseFreeResult {
 
 const IDENTITY: Normalisation = Normalisation::IDENTITY;
 const MAX_ROLLBACKS: usize = 3;
+/// Progressive training sends a mesh preview every this many groups.
+const PREVIEW_EVERY: usize = 5;
 
 /// Reconstructs the object of `scan` and its pose in every frame from the masks (and `matches`, when
 /// the match loss is on) alone.
@@ -250,13 +252,22 @@ pub fn reconstruct_pose_free(
             progress(Progress::Step(*s));
         })
         .map_err(|e| e.at_frame(group[0]))?;
-        progress(Progress::Warning(format!(
-            "frame {} of {}: colour {:.3}, match {:.1} px",
-            added.len(),
-            usable.len(),
-            last.colour_l1,
-            last.match_px
-        )));
+        if let Some(mlp) = trainer.pose_mlp() {
+            let mut virtual_poses = vec![None; n];
+            for &f in &added {
+                virtual_poses[f] = Some(mlp.pose(f));
+            }
+            // A mesh now and then (the grid is coarse here: tens of milliseconds).
+            let preview = (g % PREVIEW_EVERY == 0).then(|| extract_coloured_mesh(&trainer, &IDENTITY).ok()).flatten();
+            progress(Progress::Frames(Box::new(FramesProgress {
+                added: added.len(),
+                total: usable.len(),
+                colour_l1: last.colour_l1,
+                match_px: last.match_px,
+                virtual_poses,
+                preview,
+            })));
+        }
         if config.consolidate_every > 0 && g > 0 && g % config.consolidate_every == 0 {
             let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
             run_block(&mut trainer, pool, config.consolidate_steps, cancel, &mut |s| {
