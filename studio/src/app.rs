@@ -6,6 +6,7 @@ use crate::view3d::{Orbit, Scene};
 use eframe::egui;
 use fmov_core::masks::Click;
 use fmov_core::masks::propagate::Keyframes;
+use fmov_core::mesh::TriMesh;
 use fmov_core::scan::Scan;
 use std::path::{Path, PathBuf};
 
@@ -44,7 +45,7 @@ pub struct StudioApp {
     playing: bool,
     scene: Option<Scene>,
     /// The last shape progressive training sent (normalised units).
-    preview_mesh: Option<fmov_core::mesh::TriMesh>,
+    preview_mesh: Option<TriMesh>,
     orbit: Orbit,
     tab: Tab,
     /// Frame view zoom (1: the frame fits) and pan, in screen points.
@@ -326,6 +327,26 @@ impl StudioApp {
         self.refresh_states();
     }
 
+    /// Writes the result's poses as nerfstudio's transforms.json (or a COLMAP model) into `dir`.
+    pub fn export_poses(&mut self, colmap: bool, dir: &Path) {
+        let (Ok(scan), Some(result)) = (&self.scan, &self.result) else {
+            self.log.push("nothing to export yet: reconstruct first".into());
+            return;
+        };
+        let line =
+            jobs::export_poses(scan, result, colmap, dir).unwrap_or_else(|e| format!("error: export failed: {e}"));
+        self.log.push(line);
+    }
+
+    /// Copies the result's textured mesh (GLB, or OBJ + MTL + PNG, by extension) to `path`.
+    pub fn export_textured(&mut self, path: &Path) {
+        let Some(result) = &self.result else { return };
+        match TriMesh::load(&result.folder.join("mesh_textured.glb")).and_then(|m| m.save(path)) {
+            Ok(()) => self.log.push(format!("exported {}", path.display())),
+            Err(e) => self.log.push(format!("error: export failed: {e}")),
+        }
+    }
+
     /// Copies the result's mesh to `path` (GLB, PLY or OBJ by extension).
     pub fn export_mesh(&mut self, path: &Path) {
         let Some(result) = &self.result else {
@@ -471,15 +492,15 @@ impl StudioApp {
                 .allow_scroll(false)
                 .show(ui, |plot| plot.line(egui_plot::Line::new("loss", points)));
         }
-        if let Some(result) = &self.result {
+        let info = self
+            .result
+            .as_ref()
+            .map(|r| (r.mesh.triangles.len(), r.poses.iter().flatten().count(), r.metrics.clone(), r.folder.clone()));
+        if let Some((triangles, posed, metrics, folder)) = info {
             ui.separator();
             ui.heading("Result");
-            ui.label(format!(
-                "{} triangles, {} poses",
-                result.mesh.triangles.len(),
-                result.poses.iter().flatten().count()
-            ));
-            if let Some(m) = &result.metrics {
+            ui.label(format!("{} triangles, {} poses", triangles, posed));
+            if let Some(m) = &metrics {
                 egui::Grid::new("metrics").show(ui, |ui| {
                     let row = |ui: &mut egui::Ui, name: &str, v: Option<f64>, unit: &str| {
                         ui.label(name);
@@ -492,7 +513,7 @@ impl StudioApp {
                     row(ui, "HD_RMSE", m.hd_rmse_mm, "mm");
                 });
             }
-            let target = result.folder.join("export.glb");
+            let target = folder.join("export.glb");
             ui.horizontal(|ui| {
                 if ui.button("Export GLB").on_hover_text(target.display().to_string()).clicked() {
                     self.export_mesh(&target);
@@ -505,6 +526,29 @@ impl StudioApp {
                         .save_file()
                 {
                     self.export_mesh(&path);
+                }
+            });
+            ui.horizontal(|ui| {
+                let textured = folder.join("mesh_textured.glb").is_file();
+                if ui
+                    .add_enabled(textured, egui::Button::new("Textured…"))
+                    .on_hover_text("GLB, or OBJ + MTL + PNG")
+                    .clicked()
+                    && let Some(path) = rfd::FileDialog::new()
+                        .set_title("Export the textured mesh")
+                        .set_file_name("mesh_textured.glb")
+                        .add_filter("mesh", &["glb", "obj"])
+                        .save_file()
+                {
+                    self.export_textured(&path);
+                }
+                for (label, colmap) in [("nerfstudio…", false), ("COLMAP…", true)] {
+                    if ui.button(label).on_hover_text("poses for other tools, into a folder").clicked()
+                        && let Some(dir) =
+                            rfd::FileDialog::new().set_title("Export the poses into a folder").pick_folder()
+                    {
+                        self.export_poses(colmap, &dir);
+                    }
                 }
             });
         }

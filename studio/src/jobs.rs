@@ -2,7 +2,9 @@
 //! channel the UI polls once per frame, so the UI thread never waits for the engine.
 
 use fmov_core::eval::{EvalOptions, Metrics, evaluate_folder};
+use fmov_core::interop::colmap::write_colmap;
 use fmov_core::interop::images::{CameraSource, FrameSelection};
+use fmov_core::interop::nerfstudio::write_transforms;
 use fmov_core::interop::{detect_source, import_source};
 use fmov_core::masks::Click;
 use fmov_core::masks::propagate::masks_from_clicks;
@@ -14,6 +16,8 @@ use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::{PoseFreeConfig, reconstruct_pose_free};
 use fmov_core::reconstruct::{FramesProgress, Preset, Progress, reconstruct_known_poses};
 use fmov_core::scan::{Scan, write_poses_in};
+use fmov_core::texturing::{PhotoFrames, TextureError, texture_mesh};
+use fmov_core::train::data::Normalisation;
 use fmov_core::train::trainer::StepStats;
 use nalgebra::Isometry3;
 use std::path::PathBuf;
@@ -162,7 +166,8 @@ pub fn import(source: PathBuf, out: PathBuf) -> Job {
 
 /// A result folder the studio wrote before (mesh.glb + poses.json), for reopening a project.
 pub fn load_outcome(folder: &std::path::Path, frames: usize) -> Option<Outcome> {
-    let mesh = TriMesh::load(&folder.join("mesh.glb")).ok()?;
+    let mut mesh = TriMesh::load(&folder.join("mesh.glb")).ok()?;
+    mesh.unit = fmov_core::scan::read_poses_unit(&folder.join("poses.json")).ok().flatten();
     let poses = fmov_core::scan::read_poses(&folder.join("poses.json")).ok()?;
     (poses.len() == frames).then(|| Outcome { mesh, poses, folder: folder.to_path_buf(), wall_s: 0.0, metrics: None })
 }
@@ -189,6 +194,36 @@ pub fn reconstruct(scan: Scan, request: ReconstructionRequest, folder: PathBuf) 
 }
 
 type Meshed = (TriMesh, Vec<Option<Isometry3<f64>>>);
+
+/// The texture size of the studio's textured mesh.
+const TEXTURE_SIZE: u32 = 2048;
+
+/// Writes the textured mesh (GLB and OBJ + MTL + PNG) into the result folder; a failure is a warning.
+fn bake(textured: Result<TriMesh, TextureError>, folder: &std::path::Path, tx: &Sender<Event>) {
+    let written = textured.map_err(|e| e.to_string()).and_then(|t| {
+        t.save(&folder.join("mesh_textured.glb"))
+            .and_then(|()| t.save(&folder.join("mesh_textured.obj")))
+            .map_err(|e| e.to_string())
+    });
+    if let Err(e) = written {
+        let _ = tx.send(Event::Warning(format!("no textured mesh: {e}")));
+    }
+}
+
+/// Writes the result's poses for other tools into `dir`: nerfstudio's transforms.json or a COLMAP model.
+pub fn export_poses(scan: &Scan, outcome: &Outcome, colmap: bool, dir: &std::path::Path) -> Result<String, String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let unit = outcome.mesh.unit.unwrap_or(fmov_core::mesh::LengthUnit::Arbitrary);
+    if colmap {
+        write_colmap(scan, &outcome.poses, &outcome.mesh, unit, dir)
+            .map(|s| format!("exported a COLMAP model ({} images, {} points) to {}", s.images, s.points, dir.display()))
+            .map_err(|e| e.to_string())
+    } else {
+        write_transforms(scan, &outcome.poses, unit, dir)
+            .map(|n| format!("exported transforms.json ({n} frames) to {}", dir.display()))
+            .map_err(|e| e.to_string())
+    }
+}
 
 fn run_reconstruction(
     scan: &Scan,
@@ -224,6 +259,9 @@ fn run_reconstruction(
             }
             let checkpoint = folder.join("checkpoint.bin");
             let r = reconstruct_known_poses(scan, config, Some(&checkpoint), &mut progress, cancel)?;
+            let _ = tx.send(Event::Phase("baking the texture".into()));
+            let frames = PhotoFrames { scan, poses: &r.poses };
+            bake(texture_mesh(&r.fields, &r.mesh, &r.normalisation, TEXTURE_SIZE, Some(&frames)), folder, tx);
             (r.mesh, r.poses)
         }
         Mode::PoseFree => {
@@ -233,6 +271,15 @@ fn run_reconstruction(
             }
             let matches = load_or_match(scan, config.match_interval, tx, cancel)?;
             let r = reconstruct_pose_free(scan, &config, Some(&matches), &mut progress, cancel)?;
+            let _ = tx.send(Event::Phase("baking the texture".into()));
+            let trusted: Vec<_> = r
+                .poses
+                .iter()
+                .enumerate()
+                .map(|(f, p)| p.filter(|_| !r.frames.get(f).is_some_and(|x| x.lost)))
+                .collect();
+            let frames = PhotoFrames { scan, poses: &trusted };
+            bake(texture_mesh(&r.fields, &r.mesh, &Normalisation::IDENTITY, TEXTURE_SIZE, Some(&frames)), folder, tx);
             (r.mesh, r.poses)
         }
     };

@@ -60,6 +60,10 @@ fn wait_idle(h: &mut Harness<'_, StudioApp>, limit: Duration) {
     h.run();
 }
 
+fn result_folder(scan: &Path) -> PathBuf {
+    scan.join("studio/result")
+}
+
 /// Centre of the object in the demo's ground-truth mask of frame 0, in image pixels.
 fn object_centre() -> (f32, f32) {
     let mask = image::open(fmov_studio::demo_scan().join("masks/000000.png")).expect("mask").to_luma8();
@@ -165,6 +169,16 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     assert!(exported.is_file(), "{:?}", h.state().log());
     let mesh = fmov_core::mesh::TriMesh::load(&exported).expect("the exported GLB loads");
     assert!(mesh.triangles.len() > 1000 && mesh.colors.is_some());
+
+    // The textured mesh and the poses for other tools.
+    assert!(result_folder(&scan).join("mesh_textured.glb").is_file(), "{:?}", h.state().log());
+    let textured = tmp.path().join("textured.obj");
+    h.state_mut().export_textured(&textured);
+    assert!(textured.is_file() && tmp.path().join("textured.png").is_file(), "{:?}", h.state().log());
+    h.state_mut().export_poses(false, &tmp.path().join("ns"));
+    assert!(tmp.path().join("ns/transforms.json").is_file(), "{:?}", h.state().log());
+    h.state_mut().export_poses(true, &tmp.path().join("colmap"));
+    assert!(tmp.path().join("colmap/sparse/0/images.txt").is_file(), "{:?}", h.state().log());
 
     // An export path that cannot be written is reported, and nothing else changes.
     h.state_mut().export_mesh(Path::new("/nonexistent/folder/mesh.glb"));

@@ -31,7 +31,7 @@ pub enum InteropError {
         "the `ffmpeg` program is not installed (or not on PATH): install the Debian package `ffmpeg` (apt-get install ffmpeg), or extract the frames yourself and import the image folder"
     )]
     FfmpegMissing,
-    #[error("{}: ffmpeg cannot read this video: {reason}", path.display())]
+    #[error("{}: ffmpeg cannot read this video: {reason}; check that the file is a complete video (copy or export it again), or extract its frames with another tool and import the image folder", path.display())]
     Ffmpeg { path: PathBuf, reason: String },
     #[error(transparent)]
     Scan(#[from] ScanError),
