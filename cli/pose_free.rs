@@ -114,12 +114,7 @@ pub fn run_and_write(
     let matches = if config.match_loss { matches.or(loaded.as_ref()) } else { None };
     let result = reconstruct_pose_free(scan, config, matches, on_progress, cancel)?;
     // Frames that lost track would paint the texture with the wrong surface: project only the others.
-    let trusted: Vec<_> = result
-        .poses
-        .iter()
-        .enumerate()
-        .map(|(f, p)| p.filter(|_| !result.frames.get(f).is_some_and(|r| r.lost)))
-        .collect();
+    let trusted = result.trusted_poses();
     let bake = |mesh: &TriMesh, size: u32| -> Result<TriMesh> {
         // The pose-free fields live in the mesh's own (normalised) units.
         let frames = PhotoFrames { scan, poses: &trusted };

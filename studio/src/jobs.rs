@@ -272,12 +272,7 @@ fn run_reconstruction(
             let matches = load_or_match(scan, config.match_interval, tx, cancel)?;
             let r = reconstruct_pose_free(scan, &config, Some(&matches), &mut progress, cancel)?;
             let _ = tx.send(Event::Phase("baking the texture".into()));
-            let trusted: Vec<_> = r
-                .poses
-                .iter()
-                .enumerate()
-                .map(|(f, p)| p.filter(|_| !r.frames.get(f).is_some_and(|x| x.lost)))
-                .collect();
+            let trusted = r.trusted_poses();
             let frames = PhotoFrames { scan, poses: &trusted };
             bake(texture_mesh(&r.fields, &r.mesh, &Normalisation::IDENTITY, TEXTURE_SIZE, Some(&frames)), folder, tx);
             (r.mesh, r.poses)

@@ -167,6 +167,11 @@ impl PoseFreeResult {
     pub fn lost_frames(&self) -> Vec<usize> {
         self.frames.iter().filter(|f| f.lost).map(|f| f.frame).collect()
     }
+
+    /// The poses of the frames that kept track (None for lost ones): what may paint a texture.
+    pub fn trusted_poses(&self) -> Vec<Option<Isometry3<f64>>> {
+        self.poses.iter().enumerate().map(|(f, p)| p.filter(|_| !self.frames.get(f).is_some_and(|r| r.lost))).collect()
+    }
 }
 
 const IDENTITY: Normalisation = Normalisation::IDENTITY;
