@@ -1,5 +1,6 @@
 //! The studio's state and screens: scan panel, frame view with mask clicks, timeline, reconstruction.
 
+use crate::capture::{Capture, CaptureEvent, SourceFactory, Webcam};
 use crate::jobs::{self, Event, Job, Mode, Outcome, ReconstructionRequest};
 use crate::timeline::{FrameState, MaskState, PoseState};
 use crate::view3d::{Orbit, Scene};
@@ -51,6 +52,10 @@ pub struct StudioApp {
     /// Frame view zoom (1: the frame fits) and pan, in screen points.
     zoom: f32,
     pan: egui::Vec2,
+    capture: Option<Capture>,
+    capture_preview: Option<egui::TextureHandle>,
+    /// The webcams found by the last search, or why the search failed.
+    webcams: Option<Result<Vec<(u32, String)>, String>>,
 }
 
 /// What the central area shows.
@@ -58,6 +63,7 @@ pub struct StudioApp {
 pub enum Tab {
     Frame,
     View3d,
+    Capture,
 }
 
 impl std::fmt::Debug for StudioApp {
@@ -97,6 +103,9 @@ impl StudioApp {
             tab: Tab::Frame,
             zoom: 1.0,
             pan: egui::Vec2::ZERO,
+            capture: None,
+            capture_preview: None,
+            webcams: None,
         };
         // Reopening a scan reopens its last result (the project lives in SCAN/studio/).
         if let Ok(scan) = &app.scan
@@ -117,6 +126,110 @@ impl StudioApp {
         let log = std::mem::take(&mut self.log);
         *self = Self::open(path);
         self.log = log;
+    }
+
+    /// Starts previewing `source`; Record writes its frames into a new scan folder beside the open one.
+    pub fn start_capture(&mut self, source: SourceFactory) {
+        let parent =
+            self.scan_path.parent().filter(|p| p.is_dir()).map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+        self.capture = Some(Capture::start(source, move || {
+            let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+            (0..).map(|i| parent.join(format!("capture-{secs}-{i}"))).find(|p| !p.exists()).unwrap_or_default()
+        }));
+        self.tab = Tab::Capture;
+    }
+
+    /// Starts or stops recording the running capture.
+    pub fn set_recording(&mut self, on: bool) {
+        if let Some(c) = &self.capture {
+            c.set_recording(on);
+        }
+    }
+
+    pub fn capturing(&self) -> bool {
+        self.capture.is_some()
+    }
+
+    fn poll_capture(&mut self, ctx: &egui::Context) {
+        let Some(capture) = &mut self.capture else { return };
+        let Some(events) = capture.poll() else {
+            self.capture = None;
+            return;
+        };
+        let mut open = None;
+        for event in events {
+            match event {
+                CaptureEvent::Preview(frame) => {
+                    let colour =
+                        egui::ColorImage::from_rgb([frame.width() as usize, frame.height() as usize], frame.as_raw());
+                    match &mut self.capture_preview {
+                        Some(t) => t.set(colour, egui::TextureOptions::LINEAR),
+                        None => {
+                            self.capture_preview =
+                                Some(ctx.load_texture("capture", colour, egui::TextureOptions::LINEAR))
+                        }
+                    }
+                }
+                CaptureEvent::Recorded { folder, frames } => {
+                    self.log.push(format!(
+                        "recorded {frames} frames into {}; warning: uncalibrated camera ({:.0}-degree field of view guessed)",
+                        folder.display(),
+                        crate::capture::WEBCAM_FOV_DEG
+                    ));
+                    open = Some(folder);
+                }
+                CaptureEvent::Failed(e) => self.log.push(format!("error: capture: {e}")),
+            }
+        }
+        if let Some(folder) = open {
+            self.capture = None;
+            self.open_scan(folder);
+        }
+    }
+
+    fn capture_ui(&mut self, ui: &mut egui::Ui) {
+        ui.heading("Capture");
+        if ui.button("Find webcams").clicked() {
+            self.webcams = Some(Webcam::list());
+        }
+        let mut start = None;
+        match &self.webcams {
+            Some(Ok(list)) if list.is_empty() => {
+                ui.colored_label(
+                    egui::Color32::LIGHT_RED,
+                    "no camera found: connect one (and check the permissions of /dev/video*), or import a video",
+                );
+            }
+            Some(Ok(list)) => {
+                for (index, name) in list {
+                    if ui.button(format!("Preview {name}")).clicked() {
+                        start = Some(*index);
+                    }
+                }
+            }
+            Some(Err(e)) => {
+                ui.colored_label(egui::Color32::LIGHT_RED, format!("the cameras cannot be listed: {e}"));
+            }
+            None => {}
+        }
+        if let Some(index) = start {
+            self.start_capture(Box::new(move || {
+                Webcam::open(index).map(|w| Box::new(w) as Box<dyn crate::capture::FrameSource>)
+            }));
+        }
+        if let Some(recording) = self.capture.as_ref().map(Capture::recording) {
+            let mut close = false;
+            ui.horizontal(|ui| {
+                if ui.button(if recording { "Stop recording" } else { "Record" }).clicked() {
+                    self.set_recording(!recording);
+                }
+                close = ui.button("Close camera").clicked();
+            });
+            if close {
+                self.set_recording(false);
+                self.capture = None;
+            }
+        }
     }
 
     /// Imports `source` (image folder, video, transforms.json, COLMAP model) into a new scan folder
@@ -368,7 +481,8 @@ impl StudioApp {
     /// The whole window.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.poll();
-        if self.job.is_some() || self.playing {
+        self.poll_capture(ui.ctx());
+        if self.job.is_some() || self.playing || self.capture.is_some() {
             ui.ctx().request_repaint();
         }
         egui::Panel::top("top").show(ui, |ui| {
@@ -420,6 +534,7 @@ impl StudioApp {
                 ui.horizontal(|ui| {
                     ui.selectable_value(&mut self.tab, Tab::Frame, "Frame");
                     ui.add_enabled_ui(self.scene.is_some(), |ui| ui.selectable_value(&mut self.tab, Tab::View3d, "3D"));
+                    ui.add_enabled_ui(self.capture.is_some(), |ui| ui.selectable_value(&mut self.tab, Tab::Capture, "Camera"));
                     if self.tab == Tab::Frame && self.zoom > 1.0 && ui.button("Fit").clicked() {
                         self.zoom = 1.0;
                     }
@@ -427,8 +542,13 @@ impl StudioApp {
                         ui.weak("left click: object · right click: not object · Ctrl+Z: undo · scroll: zoom · middle drag: pan");
                     }
                 });
-                match (&self.tab, &self.scene) {
-                    (Tab::View3d, Some(scene)) => crate::view3d::show(ui, scene, &mut self.orbit, self.frame),
+                match (&self.tab, &self.scene, &self.capture_preview) {
+                    (Tab::View3d, Some(scene), _) => crate::view3d::show(ui, scene, &mut self.orbit, self.frame),
+                    (Tab::Capture, _, Some(preview)) if self.capture.is_some() => {
+                        let size = preview.size_vec2();
+                        let scale = (ui.available_width() / size.x).min(ui.available_height() / size.y);
+                        ui.add(egui::Image::new((preview.id(), size * scale)));
+                    }
                     _ => self.frame_ui(ui),
                 }
             }
@@ -447,6 +567,8 @@ impl StudioApp {
         ui.label(format!("masks: {} of {}", scan.mask_count(), scan.len()));
         ui.label(format!("ground truth: {}", if scan.gt_poses_path().is_some() { "yes" } else { "no" }));
         let has_gt = scan.gt_poses_path().is_some();
+        ui.separator();
+        self.capture_ui(ui);
         ui.separator();
         ui.heading("Reconstruction");
         ui.horizontal(|ui| {

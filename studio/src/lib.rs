@@ -2,6 +2,7 @@
 //! binary is a thin `main`.
 
 pub mod app;
+pub mod capture;
 pub mod jobs;
 pub mod timeline;
 pub mod view3d;

@@ -223,3 +223,50 @@ fn a_folder_that_is_not_a_scan_says_why() {
     h.get_by_label("This folder cannot be opened as a scan");
     h.snapshot("not_a_scan");
 }
+
+#[test]
+fn a_capture_is_previewed_and_recorded_into_a_new_scan() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scan = demo_copy(tmp.path(), true);
+    let mut h = harness(scan.clone());
+    h.run();
+    // These machines have no camera: the search says so (a machine with one lists it instead).
+    h.get_by_label("Find webcams").click();
+    h.run();
+    let listed =
+        h.query_by_label_contains("no camera found").is_some() || h.query_by_label_contains("Preview").is_some();
+    assert!(listed, "the webcam search shows its outcome");
+
+    // A stand-in source (the capture path is the same as a webcam's after opening it).
+    let frames: Vec<image::RgbImage> =
+        (0..5).map(|i| image::open(scan.join(format!("frames/{i:06}.jpg"))).expect("frame").to_rgb8()).collect();
+    h.state_mut().start_capture(Box::new(move || {
+        Ok(Box::new(fmov_studio::capture::FrameList::new(frames)) as Box<dyn fmov_studio::capture::FrameSource>)
+    }));
+    let step_for = |h: &mut Harness<'_, StudioApp>, ms: u64| {
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_millis(ms) {
+            std::thread::sleep(Duration::from_millis(20));
+            h.step();
+        }
+    };
+    step_for(&mut h, 200);
+    assert!(h.state().capturing());
+    h.get_by_label("Record").click();
+    step_for(&mut h, 300);
+    h.get_by_label("Stop recording").click();
+    step_for(&mut h, 300);
+    let log = h.state().log().join("\n");
+    assert!(log.contains("recorded") && log.contains("uncalibrated"), "{log}");
+    // The recording opened as the current scan: frames with an uncalibrated 60-degree camera.
+    let recorded = std::fs::read_dir(tmp.path())
+        .expect("dir")
+        .map(|e| e.expect("entry").path())
+        .find(|p| p.file_name().is_some_and(|n| n.to_string_lossy().starts_with("capture-")))
+        .expect("a capture folder beside the scan");
+    let opened = fmov_core::scan::Scan::open(&recorded).expect("the recording is a scan");
+    assert!(opened.len() >= 3, "{} frames recorded", opened.len());
+    let k = opened.camera.intrinsics;
+    assert!((k.fx - 0.5 * 480.0 / 30f64.to_radians().tan()).abs() < 1e-6);
+    assert!(!h.state().capturing());
+}
