@@ -18,14 +18,24 @@ pub struct Intrinsics {
 impl Intrinsics {
     /// HO3D-like default: 640 x 480, fx = fy = 614, principal point at the image centre.
     pub fn ho3d_like(width: u32, height: u32) -> Self {
+        Self::centred(width, height, 614.0)
+    }
+
+    /// Square pixels of focal length `focal` (pixels), principal point at the image centre.
+    pub fn centred(width: u32, height: u32, focal: f64) -> Self {
         Self {
             width,
             height,
-            fx: 614.0,
-            fy: 614.0,
+            fx: focal,
+            fy: focal,
             cx: (f64::from(width) - 1.0) / 2.0,
             cy: (f64::from(height) - 1.0) / 2.0,
         }
+    }
+
+    /// A centred camera whose horizontal field of view is `fov_deg` degrees (an uncalibrated guess).
+    pub fn from_horizontal_fov(width: u32, height: u32, fov_deg: f64) -> Self {
+        Self::centred(width, height, 0.5 * f64::from(width) / (0.5 * fov_deg.to_radians()).tan())
     }
 }
 

@@ -198,13 +198,5 @@ fn run(
 
 /// A webcam's camera without calibration: a 60-degree horizontal field of view, centred.
 pub fn uncalibrated(width: u32, height: u32) -> Camera {
-    let f = 0.5 * f64::from(width) / (0.5 * WEBCAM_FOV_DEG.to_radians()).tan();
-    Camera::pinhole(Intrinsics {
-        width,
-        height,
-        fx: f,
-        fy: f,
-        cx: (f64::from(width) - 1.0) / 2.0,
-        cy: (f64::from(height) - 1.0) / 2.0,
-    })
+    Camera::pinhole(Intrinsics::from_horizontal_fov(width, height, WEBCAM_FOV_DEG))
 }

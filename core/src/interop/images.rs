@@ -177,7 +177,7 @@ pub(crate) fn import_images(
             check_size(first, (w, h), (camera.intrinsics.width, camera.intrinsics.height))?;
             *camera
         }
-        (None, Some(f), _) => centred(w, h, f),
+        (None, Some(f), _) => Camera::pinhole(Intrinsics::centred(w, h, f)),
         (None, None, Some(fov)) => {
             if !(fov > 1.0 && fov < 179.0) {
                 return Err(InteropError::Parse {
@@ -185,29 +185,18 @@ pub(crate) fn import_images(
                     reason: format!("--fov {fov} is not a field of view in degrees (1 to 179)"),
                 });
             }
-            let f = 0.5 * f64::from(w) / (0.5 * fov.to_radians()).tan();
+            let k = Intrinsics::from_horizontal_fov(w, h, fov);
             summary.warnings.push(format!(
-                "uncalibrated camera: focal length {f:.1} px from --fov {fov} degrees (no EXIF data); poses and shape are only as good as that guess"
+                "uncalibrated camera: focal length {:.1} px from --fov {fov} degrees (no EXIF data); poses and shape are only as good as that guess",
+                k.fx
             ));
-            centred(w, h, f)
+            Camera::pinhole(k)
         }
         (None, None, None) => return Err(InteropError::NoFocalLength { path: first.clone() }),
     };
     let writer = ScanWriter::create(out, &camera, overwrite)?;
     (summary.frames, summary.masks) = import_frames(&writer, images, &[])?;
     Ok(summary)
-}
-
-/// A pinhole with its principal point at the image centre (OpenCV convention: pixel centres at integers).
-fn centred(width: u32, height: u32, focal: f64) -> Camera {
-    Camera::pinhole(Intrinsics {
-        width,
-        height,
-        fx: focal,
-        fy: focal,
-        cx: (f64::from(width) - 1.0) / 2.0,
-        cy: (f64::from(height) - 1.0) / 2.0,
-    })
 }
 
 /// The focal length in pixels from EXIF: the 35 mm equivalent (36 mm across the longer side), else
