@@ -25,6 +25,16 @@ pub enum PresetArg {
     Quality,
 }
 
+impl PresetArg {
+    fn preset(self) -> Preset {
+        match self {
+            PresetArg::Fast => Preset::Fast,
+            PresetArg::Default => Preset::Default,
+            PresetArg::Quality => Preset::Quality,
+        }
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct Args {
     pub(crate) scan: PathBuf,
@@ -64,11 +74,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if args.poses.is_none() {
         return run_pose_free(args, &scan, start);
     }
-    let preset = match args.preset {
-        PresetArg::Fast => Preset::Fast,
-        PresetArg::Default => Preset::Default,
-        PresetArg::Quality => Preset::Quality,
-    };
+    let preset = args.preset.preset();
     let merged = with_overrides(serde_json::to_value(preset.config())?, args.config.as_deref())?;
     let mut config: fmov_core::train::trainer::TrainConfig =
         serde_json::from_value(merged).context("--config: not valid training settings")?;
@@ -268,12 +274,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
 
 /// The pose-free settings of a preset.
 pub fn pose_free_preset(preset: PresetArg) -> PoseFreeConfig {
-    let base = PoseFreeConfig::default();
-    match preset {
-        PresetArg::Fast => PoseFreeConfig { steps_per_group: 25, first_steps: 200, ..base },
-        PresetArg::Default => base,
-        PresetArg::Quality => PoseFreeConfig { steps_per_group: 80, ..base },
-    }
+    preset.preset().pose_free_config()
 }
 
 /// "3-7, 12, 40-41" for sorted frame indices.

@@ -60,6 +60,16 @@ impl Preset {
             Preset::Quality => TrainConfig { steps: 2000, upsample: vec![(500, 64, 64), (1000, 128, 96)], ..base },
         }
     }
+
+    /// The pose-free settings of a preset (the CLI's and the studio's).
+    pub fn pose_free_config(self) -> crate::pose_free::PoseFreeConfig {
+        let base = crate::pose_free::PoseFreeConfig::default();
+        match self {
+            Preset::Fast => crate::pose_free::PoseFreeConfig { steps_per_group: 25, first_steps: 200, ..base },
+            Preset::Default => base,
+            Preset::Quality => crate::pose_free::PoseFreeConfig { steps_per_group: 80, ..base },
+        }
+    }
 }
 
 /// What the driver tells its caller while it works.

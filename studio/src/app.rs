@@ -128,6 +128,39 @@ impl StudioApp {
         self.log = log;
     }
 
+    /// Writes new intrinsics into the open scan's camera.json (distortion kept), e.g. after an
+    /// uncalibrated import, and reopens it.
+    pub fn set_intrinsics(&mut self, k: fmov_core::camera::Intrinsics) {
+        let Ok(scan) = &self.scan else { return };
+        let camera = fmov_core::camera::Camera { intrinsics: k, ..scan.camera };
+        match fmov_core::scan::write_camera(&scan.root.join("camera.json"), &camera) {
+            Ok(()) => {
+                self.log.push(format!("camera.json: fx {:.1} fy {:.1} cx {:.1} cy {:.1}", k.fx, k.fy, k.cx, k.cy));
+                self.reload_scan();
+            }
+            Err(e) => self.log.push(format!("error: {e}")),
+        }
+    }
+
+    fn camera_ui(&mut self, ui: &mut egui::Ui) {
+        let Ok(scan) = &self.scan else { return };
+        let mut k = scan.camera.intrinsics;
+        let mut save = false;
+        egui::CollapsingHeader::new("Intrinsics").show(ui, |ui| {
+            egui::Grid::new("intrinsics").show(ui, |ui| {
+                for (name, v) in [("fx", &mut k.fx), ("fy", &mut k.fy), ("cx", &mut k.cx), ("cy", &mut k.cy)] {
+                    ui.label(name);
+                    ui.add(egui::DragValue::new(v).speed(0.5).range(0.0..=1e5));
+                    ui.end_row();
+                }
+            });
+            save = ui.button("Save camera.json").on_hover_text("from a calibration, or a better guess").clicked();
+        });
+        if save {
+            self.set_intrinsics(k);
+        }
+    }
+
     /// Starts previewing `source`; Record writes its frames into a new scan folder beside the open one.
     pub fn start_capture(&mut self, source: SourceFactory) {
         let parent =
@@ -567,6 +600,7 @@ impl StudioApp {
         ui.label(format!("masks: {} of {}", scan.mask_count(), scan.len()));
         ui.label(format!("ground truth: {}", if scan.gt_poses_path().is_some() { "yes" } else { "no" }));
         let has_gt = scan.gt_poses_path().is_some();
+        self.camera_ui(ui);
         ui.separator();
         self.capture_ui(ui);
         ui.separator();

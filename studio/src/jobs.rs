@@ -13,7 +13,7 @@ use fmov_core::masks::track::BuiltinTracker;
 use fmov_core::matching::builtin::BuiltinMatcher;
 use fmov_core::matching::{MatchConfig, MatchSet, match_scan};
 use fmov_core::mesh::TriMesh;
-use fmov_core::pose_free::{PoseFreeConfig, reconstruct_pose_free};
+use fmov_core::pose_free::reconstruct_pose_free;
 use fmov_core::reconstruct::{FramesProgress, Preset, Progress, reconstruct_known_poses};
 use fmov_core::scan::{Scan, write_poses_in};
 use fmov_core::texturing::{PhotoFrames, TextureError, texture_mesh};
@@ -265,7 +265,7 @@ fn run_reconstruction(
             (r.mesh, r.poses)
         }
         Mode::PoseFree => {
-            let mut config = PoseFreeConfig { steps_per_group: 25, first_steps: 200, ..PoseFreeConfig::default() };
+            let mut config = Preset::Fast.pose_free_config();
             if request.steps > 0 {
                 config.steps_per_group = request.steps;
             }

@@ -213,6 +213,11 @@ fn importing_an_image_folder_opens_the_new_scan() {
     let scan = tmp.path().join("photos_scan");
     assert_eq!(fmov_core::scan::Scan::open(&scan).expect("the new scan").len(), 60);
     h.get_by_label("photos_scan");
+    // The guess is corrected from a calibration: camera.json holds the new intrinsics.
+    let k = fmov_core::camera::Intrinsics::centred(480, 360, 460.0);
+    h.state_mut().set_intrinsics(k);
+    let saved = fmov_core::scan::Scan::open(&scan).expect("scan").camera.intrinsics;
+    assert_eq!((saved.fx, saved.fy, saved.cx, saved.cy), (460.0, 460.0, 239.5, 179.5));
 }
 
 #[test]
