@@ -3,8 +3,7 @@
 
 use crate::outputs::{self, OutputArgs, Written};
 use anyhow::{Context, Result};
-use fmov_core::matching::builtin::BuiltinMatcher;
-use fmov_core::matching::{MATCHES_FILE, MatchConfig, MatchSet, match_scan};
+use fmov_core::matching::{MATCHES_FILE, MatchSet, match_scan_builtin};
 use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::cameras::CameraModel;
 use fmov_core::pose_free::{PoseFreeConfig, PoseFreeResult, reconstruct_pose_free};
@@ -87,9 +86,7 @@ pub fn load_or_match(scan: &Scan, interval: usize, out: &Path, quiet: bool) -> R
     if !quiet {
         eprintln!("no {MATCHES_FILE} in the scan: matching frames up to {interval} apart (as `fmov matches` would)");
     }
-    let mut matcher = BuiltinMatcher::new(interval);
-    let config = MatchConfig { interval, ..MatchConfig::default() };
-    let set = match_scan(scan, &mut matcher, &config, &mut |_, _| {}, &AtomicBool::new(false))?;
+    let set = match_scan_builtin(scan, interval, &mut |_, _| {}, &AtomicBool::new(false))?;
     std::fs::create_dir_all(out)?;
     set.write(&cached)?;
     Ok(set)

@@ -138,6 +138,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         "unit": written.unit,
         "scale_applied": written.scale,
         "textured_mesh": written.textured,
+        "texture_warning": written.texture_warning,
     });
     std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
     println!(
@@ -244,6 +245,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
         "unit": written.unit,
         "scale_applied": written.scale,
         "textured_mesh": written.textured,
+        "texture_warning": written.texture_warning,
     });
     std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
     let phases: Vec<String> = result.phases.iter().map(|p| format!("{} {:.0} s", p.phase, p.wall_s)).collect();

@@ -10,8 +10,7 @@ use fmov_core::masks::Click;
 use fmov_core::masks::propagate::masks_from_clicks;
 use fmov_core::masks::segment::GraphCutSegmenter;
 use fmov_core::masks::track::BuiltinTracker;
-use fmov_core::matching::builtin::BuiltinMatcher;
-use fmov_core::matching::{MatchConfig, MatchSet, match_scan};
+use fmov_core::matching::{MatchSet, match_scan_builtin};
 use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::reconstruct_pose_free;
 use fmov_core::reconstruct::{FramesProgress, Preset, Progress, reconstruct_known_poses};
@@ -290,12 +289,10 @@ fn load_or_match(scan: &Scan, interval: usize, tx: &Sender<Event>, cancel: &Atom
         return Ok(set);
     }
     let _ = tx.send(Event::Phase("matching frames".into()));
-    let mut matcher = BuiltinMatcher::new(interval);
-    let config = MatchConfig { interval, ..MatchConfig::default() };
     let mut progress = |done, total| {
         let _ = tx.send(Event::Progress { done, total });
     };
-    let set = match_scan(scan, &mut matcher, &config, &mut progress, cancel)?;
+    let set = match_scan_builtin(scan, interval, &mut progress, cancel)?;
     set.write(&scan.root.join(fmov_core::matching::MATCHES_FILE))?;
     Ok(set)
 }

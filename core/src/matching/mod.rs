@@ -201,6 +201,19 @@ pub fn load_match_frames(scan: &Scan) -> Result<Vec<MatchFrame>, MatchError> {
         .collect()
 }
 
+/// The built-in matcher over pairs up to `interval` apart with the default checks: what `fmov matches`
+/// does, and what pose-free runs fall back to when a scan has no matches.json.
+pub fn match_scan_builtin(
+    scan: &Scan,
+    interval: usize,
+    progress: &mut dyn FnMut(usize, usize),
+    cancel: &AtomicBool,
+) -> Result<MatchSet, MatchError> {
+    let mut matcher = builtin::BuiltinMatcher::new(interval);
+    let config = MatchConfig { interval, ..MatchConfig::default() };
+    match_scan(scan, &mut matcher, &config, progress, cancel)
+}
+
 /// Matches every pair of frames up to `config.interval` apart. `progress(done, total)` is called after
 /// each first frame's pairs; `cancel` is checked between them.
 pub fn match_scan(
