@@ -9,6 +9,7 @@ mod import;
 mod masks;
 mod matches;
 mod outputs;
+mod plugins;
 mod pose_free;
 mod reconstruct;
 mod synth;

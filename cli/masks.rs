@@ -3,8 +3,6 @@
 
 use anyhow::{Context, Result, bail};
 use fmov_core::masks::propagate::masks_from_clicks;
-use fmov_core::masks::segment::GraphCutSegmenter;
-use fmov_core::masks::track::BuiltinTracker;
 use fmov_core::masks::{Click, Mask};
 use fmov_core::scan::Scan;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -26,6 +24,12 @@ pub struct Args {
     /// Print each frame's IoU against the masks in this folder (e.g. ground-truth masks).
     #[arg(long)]
     reference: Option<PathBuf>,
+    /// An ONNX segmenter plugin (its manifest; README, "ONNX plugins") instead of the built-in graph cut.
+    #[arg(long)]
+    segmenter: Option<PathBuf>,
+    /// An ONNX mask-propagation plugin (its manifest) instead of the built-in tracker.
+    #[arg(long)]
+    tracker: Option<PathBuf>,
 }
 
 fn parse_click(s: &str) -> Result<Click> {
@@ -55,14 +59,14 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let cancel = Arc::new(AtomicBool::new(false));
     let flag = cancel.clone();
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
-    let segmenter = GraphCutSegmenter::default();
-    let tracker = BuiltinTracker::default();
+    let segmenter = crate::plugins::segmenter(args.segmenter.as_deref())?;
+    let tracker = crate::plugins::tracker(args.tracker.as_deref())?;
     let summary = masks_from_clicks(
         &scan,
         args.frame,
         &clicks,
-        &segmenter,
-        &tracker,
+        segmenter.as_ref(),
+        tracker.as_ref(),
         &mut |done, total| {
             bar.set_length(total as u64);
             bar.set_position(done as u64);
@@ -71,9 +75,11 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     )?;
     bar.finish_and_clear();
     println!(
-        "{} masks written to {} ({:.0} ms per frame){}",
+        "{} masks written to {} by {} + {} ({:.0} ms per frame){}",
         summary.written.len(),
         scan.root.join("masks").display(),
+        segmenter.name(),
+        tracker.name(),
         1000.0 * summary.seconds_per_frame,
         summary.backup.map(|b| format!("; earlier masks backed up in {}", b.display())).unwrap_or_default()
     );

@@ -1,7 +1,6 @@
 //! `fmov matches SCAN [--interval N]`: 2D matches between frames, written to SCAN/matches.json.
 
 use anyhow::{Context, Result};
-use fmov_core::matching::builtin::BuiltinMatcher;
 use fmov_core::matching::{MATCHES_FILE, MatchConfig, match_scan};
 use fmov_core::scan::Scan;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -21,6 +20,9 @@ pub struct Args {
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// An ONNX matcher plugin (its manifest; README, "ONNX plugins") instead of the built-in matcher.
+    #[arg(long)]
+    matcher: Option<PathBuf>,
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
@@ -40,9 +42,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let flag = cancel.clone();
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
     let t0 = Instant::now();
-    let mut matcher = BuiltinMatcher::new(args.interval);
+    let mut matcher = crate::plugins::matcher(args.matcher.as_deref(), args.interval)?;
     let config = MatchConfig { interval: args.interval, ..MatchConfig::default() };
-    let set = match_scan(&scan, &mut matcher, &config, &mut |done, _| bar.set_position(done as u64), &cancel)?;
+    let set = match_scan(&scan, matcher.as_mut(), &config, &mut |done, _| bar.set_position(done as u64), &cancel)?;
     bar.finish_and_clear();
     let path = scan.root.join(MATCHES_FILE);
     set.write(&path)?;
@@ -53,9 +55,10 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         v.get(v.len() / 2).copied().unwrap_or(0)
     };
     println!(
-        "{} pairs, {total} matches ({} per adjacent pair, median) in {:.1} s -> {}",
+        "{} pairs, {total} matches ({} per adjacent pair, median) by {} in {:.1} s -> {}",
         set.pairs.len(),
         median(adjacent),
+        set.matcher,
         t0.elapsed().as_secs_f64(),
         path.display()
     );

@@ -22,6 +22,9 @@ pub enum MaskError {
     Frame { frame: usize, reason: String },
     #[error("cancelled; the masks already written are kept")]
     Cancelled,
+    /// A plugin model failed (the message names the model file and what to do).
+    #[error("{0}")]
+    Model(String),
 }
 
 /// A click on a frame: a positive one on the object, a negative one on what is not the object.
