@@ -25,10 +25,7 @@ impl OnnxMatcher {
             path,
             &manifest.model_path(spec),
             spec,
-            &[
-                InputWant { meaning: "image0", dims: image.clone(), required: true },
-                InputWant { meaning: "image1", dims: image, required: true },
-            ],
+            &[InputWant::new("image0", image.clone(), true), InputWant::new("image1", image, true)],
             &[
                 OutputWant { meaning: "keypoints0", required: true },
                 OutputWant { meaning: "keypoints1", required: true },

@@ -27,9 +27,9 @@ impl OnnxPropagator {
             &manifest.model_path(spec),
             spec,
             &[
-                InputWant { meaning: "prev_image", dims: image.clone(), required: true },
-                InputWant { meaning: "prev_mask", dims: mask, required: true },
-                InputWant { meaning: "image", dims: image, required: true },
+                InputWant::new("prev_image", image.clone(), true),
+                InputWant::new("prev_mask", mask, true),
+                InputWant::new("image", image, true),
             ],
             &[OutputWant { meaning: "mask_logits", required: true }],
         )?;

@@ -1,10 +1,12 @@
 //! One ONNX model run by tract: its tensors looked up by the names a manifest gives, their declared
-//! shapes checked against what the role feeds, and the plan optimised once for those shapes.
+//! shapes checked against what the role feeds, and the plan optimised once for those shapes. Inputs
+//! whose *values* decide output shapes (SAM's `orig_im_size`) are frozen into the plan: one plan per
+//! distinct value, built on first use (a scan's frames share one size, so one plan).
 
 use crate::PluginError;
 use crate::manifest::ModelSpec;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use tract_onnx::prelude::*;
 use tract_onnx::tract_hir::infer::Factoid;
 
@@ -23,7 +25,17 @@ pub struct InputWant {
     pub meaning: &'static str,
     pub dims: Vec<Dim>,
     pub required: bool,
+    /// Frozen into the plan (its value decides shapes); the value to check the model with at load.
+    pub frozen: Option<Vec<f32>>,
 }
+
+impl InputWant {
+    pub fn new(meaning: &'static str, dims: Vec<Dim>, required: bool) -> Self {
+        Self { meaning, dims, required, frozen: None }
+    }
+}
+
+type Plan = Arc<TypedRunnableModel>;
 
 /// An output a role reads.
 #[derive(Debug, Clone, Copy)]
@@ -35,7 +47,12 @@ pub struct OutputWant {
 #[derive(Debug)]
 pub struct OnnxModel {
     pub path: PathBuf,
-    plan: Arc<TypedRunnableModel>,
+    /// The model with its inputs named and shaped, before optimisation.
+    base: InferenceModel,
+    /// Optimised plans by the bits of the frozen inputs' values (one key, empty, when none is frozen).
+    plans: Mutex<Vec<(Vec<u32>, Plan)>>,
+    /// Meanings of the frozen inputs.
+    frozen: Vec<&'static str>,
     /// Meanings of the inputs in the order `run` takes them, with their shapes and element types.
     inputs: Vec<(&'static str, Vec<usize>, DatumType)>,
     /// Meanings of the outputs in the order `run` returns them.
@@ -108,7 +125,7 @@ impl OnnxModel {
                 expected: wanted,
             })?;
             let dt = fact.datum_type.concretize().unwrap_or(DatumType::F32);
-            inputs.push((want.meaning, name.clone(), shape, dt));
+            inputs.push((want.meaning, name.clone(), shape, dt, want.frozen.clone()));
         }
         for (name, _) in &declared {
             if !spec.inputs.values().any(|v| v == name) {
@@ -121,8 +138,8 @@ impl OnnxModel {
                 });
             }
         }
-        model.set_input_names(inputs.iter().map(|(_, n, _, _)| n.as_str())).map_err(load_err)?;
-        for (ix, (_, _, shape, dt)) in inputs.iter().enumerate() {
+        model.set_input_names(inputs.iter().map(|(_, n, _, _, _)| n.as_str())).map_err(load_err)?;
+        for (ix, (_, _, shape, dt, _)) in inputs.iter().enumerate() {
             model.set_input_fact(ix, InferenceFact::dt_shape(*dt, shape.as_slice())).map_err(load_err)?;
         }
 
@@ -150,16 +167,48 @@ impl OnnxModel {
             output_names.push(name.clone());
         }
         model.select_outputs_by_name(&output_names).map_err(load_err)?;
-        let plan = model.into_optimized().and_then(|m| m.into_runnable()).map_err(|e| PluginError::Load {
+        let trial: Vec<Vec<f32>> = inputs.iter().filter_map(|i| i.4.clone()).collect();
+        let this = Self {
             path: model_path.to_path_buf(),
-            reason: format!("tract cannot run it with the shapes the manifest implies: {e:#}"),
-        })?;
-        Ok(Self {
-            path: model_path.to_path_buf(),
-            plan,
-            inputs: inputs.into_iter().map(|(m, _, s, dt)| (m, s, dt)).collect(),
+            base: model,
+            plans: Mutex::new(Vec::new()),
+            frozen: inputs.iter().filter(|i| i.4.is_some()).map(|i| i.0).collect(),
+            inputs: inputs.into_iter().map(|(m, _, s, dt, _)| (m, s, dt)).collect(),
             outputs,
-        })
+        };
+        // Optimise now, so that a model tract cannot run fails at load, not at the first frame.
+        this.plan(&trial)?;
+        Ok(this)
+    }
+
+    /// The plan for these values of the frozen inputs, optimised on first use.
+    fn plan(&self, frozen: &[Vec<f32>]) -> Result<Plan, PluginError> {
+        let key: Vec<u32> = frozen.iter().flatten().map(|v| v.to_bits()).collect();
+        if let Ok(plans) = self.plans.lock()
+            && let Some((_, plan)) = plans.iter().find(|(k, _)| *k == key)
+        {
+            return Ok(plan.clone());
+        }
+        let fail = |e: TractError| PluginError::Load {
+            path: self.path.clone(),
+            reason: format!("tract cannot run it with the shapes the manifest implies: {e:#}"),
+        };
+        let mut model = self.base.clone();
+        let mut values = frozen.iter();
+        for (ix, (meaning, shape, dt)) in self.inputs.iter().enumerate() {
+            if !self.frozen.contains(meaning) {
+                continue;
+            }
+            let value = values.next().cloned().unwrap_or_default();
+            let tensor =
+                Tensor::from_shape(shape, &value).and_then(|t| Ok(t.cast_to_dt(*dt)?.into_owned())).map_err(fail)?;
+            model.set_input_fact(ix, InferenceFact::from(tensor)).map_err(fail)?;
+        }
+        let plan = model.into_optimized().and_then(|m| m.into_runnable()).map_err(fail)?;
+        if let Ok(mut plans) = self.plans.lock() {
+            plans.push((key, plan.clone()));
+        }
+        Ok(plan)
     }
 
     /// The shape the model takes for an input (None when the manifest does not map it).
@@ -174,7 +223,8 @@ impl OnnxModel {
     /// The shape of an output when the optimised model knows it before running.
     pub fn output_shape(&self, meaning: &str) -> Option<Vec<usize>> {
         let ix = self.outputs.iter().position(|m| *m == meaning)?;
-        let fact = self.plan.model().output_fact(ix).ok()?;
+        let plan = self.plans.lock().ok()?.first()?.1.clone();
+        let fact = plan.model().output_fact(ix).ok()?;
         fact.shape.as_concrete().map(<[usize]>::to_vec)
     }
 
@@ -182,13 +232,17 @@ impl OnnxModel {
     pub fn run(&self, feed: &dyn Fn(&str, &[usize]) -> Vec<f32>) -> Result<Outputs, PluginError> {
         let run_err = |reason: String| PluginError::Run { path: self.path.clone(), reason };
         let mut values = TVec::new();
+        let mut frozen = Vec::new();
         for (meaning, shape, dt) in &self.inputs {
             let data = feed(meaning, shape);
+            if self.frozen.contains(meaning) {
+                frozen.push(data.clone());
+            }
             let tensor = Tensor::from_shape(shape, &data).map_err(|e| run_err(format!("input {meaning}: {e:#}")))?;
             let tensor = tensor.cast_to_dt(*dt).map_err(|e| run_err(format!("input {meaning}: {e:#}")))?.into_owned();
             values.push(tensor.into_tvalue());
         }
-        let results = self.plan.run(values).map_err(|e| run_err(format!("{e:#}")))?;
+        let results = self.plan(&frozen)?.run(values).map_err(|e| run_err(format!("{e:#}")))?;
         let mut outputs = Vec::new();
         for (meaning, value) in self.outputs.iter().zip(results) {
             let tensor = value.into_tensor();

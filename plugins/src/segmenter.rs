@@ -44,7 +44,7 @@ impl OnnxSegmenter {
             path,
             &manifest.model_path(enc),
             enc,
-            &[InputWant { meaning: "image", dims: image_dims(&manifest, 3), required: true }],
+            &[InputWant::new("image", image_dims(&manifest, 3), true)],
             &[OutputWant { meaning: "embeddings", required: true }],
         )?;
         let embedding_dims = match encoder.output_shape("embeddings") {
@@ -57,20 +57,16 @@ impl OnnxSegmenter {
             &manifest.model_path(dec),
             dec,
             &[
-                InputWant { meaning: "embeddings", dims: embedding_dims, required: true },
+                InputWant::new("embeddings", embedding_dims, true),
+                InputWant::new("point_coords", vec![Dim::Exact(1), Dim::Default(DEFAULT_POINTS), Dim::Exact(2)], true),
+                InputWant::new("point_labels", vec![Dim::Exact(1), Dim::Default(DEFAULT_POINTS)], true),
+                InputWant::new("mask_input", vec![Dim::Model; 4], false),
+                InputWant::new("has_mask_input", scalar_or_vector(1), false),
+                // Its value sizes the output masks: frozen, checked at load with the input size.
                 InputWant {
-                    meaning: "point_coords",
-                    dims: vec![Dim::Exact(1), Dim::Default(DEFAULT_POINTS), Dim::Exact(2)],
-                    required: true,
+                    frozen: Some(vec![manifest.input_size[1] as f32, manifest.input_size[0] as f32]),
+                    ..InputWant::new("orig_im_size", scalar_or_vector(2), false)
                 },
-                InputWant {
-                    meaning: "point_labels",
-                    dims: vec![Dim::Exact(1), Dim::Default(DEFAULT_POINTS)],
-                    required: true,
-                },
-                InputWant { meaning: "mask_input", dims: vec![Dim::Model; 4], required: false },
-                InputWant { meaning: "has_mask_input", dims: scalar_or_vector(1), required: false },
-                InputWant { meaning: "orig_im_size", dims: scalar_or_vector(2), required: false },
             ],
             &[OutputWant { meaning: "mask_logits", required: true }, OutputWant { meaning: "scores", required: false }],
         )?;

@@ -37,7 +37,7 @@ fn leak(s: &str) -> &'static str {
 fn tract_agrees_with_onnxruntime_on_every_model() {
     let text = std::fs::read_to_string(models().join("reference.json")).expect("reference.json");
     let cases: std::collections::BTreeMap<String, RefCase> = serde_json::from_str(&text).expect("reference json");
-    assert_eq!(cases.len(), 5);
+    assert_eq!(cases.len(), 6);
     for (file, case) in &cases {
         let spec = ModelSpec {
             file: file.into(),
@@ -50,9 +50,9 @@ fn tract_agrees_with_onnxruntime_on_every_model() {
             .iter()
             .rev()
             .map(|t| InputWant {
-                meaning: leak(&t.name),
-                dims: t.shape.iter().map(|d| Dim::Exact(*d)).collect(),
-                required: true,
+                // SAM's orig_im_size decides the output's shape: frozen, as the segmenter freezes it.
+                frozen: (t.name == "orig_im_size").then(|| t.data.clone()),
+                ..InputWant::new(leak(&t.name), t.shape.iter().map(|d| Dim::Exact(*d)).collect(), true)
             })
             .collect();
         let reads: Vec<OutputWant> =
@@ -67,8 +67,14 @@ fn tract_agrees_with_onnxruntime_on_every_model() {
         for expected in &case.outputs {
             let got = out.require(&expected.name).expect("output");
             assert_eq!(got.shape, expected.shape, "{file} {}", expected.name);
-            let worst = got.data.iter().zip(&expected.data).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-            assert!(worst < 1e-4, "{file} {}: off by {worst}", expected.name);
+            // Relative to the value: the disc's logits reach the hundreds.
+            let worst = got
+                .data
+                .iter()
+                .zip(&expected.data)
+                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{file} {}: off by {worst} (relative)", expected.name);
         }
     }
 }
@@ -102,6 +108,29 @@ fn the_segmenter_maps_clicks_and_masks_through_the_models_input_frame() {
     assert!(dark.data.iter().all(|v| !v), "normalisation lost: dark pixels came out as object");
     // The same frame again uses the cached embeddings and gives the same mask.
     assert_eq!(seg.segment(&image, &[click], None).expect("segment"), mask);
+}
+
+#[test]
+fn a_sam_style_decoder_sizes_its_masks_from_orig_im_size() {
+    // SAM's full decoder interface: mask_input and has_mask_input fed empty, orig_im_size frozen per
+    // frame size, masks returned at the frame's size. Stretched 64 x 48 -> 32 x 32, the model's disc
+    // of radius 8 is an ellipse of 16 x 12 frame pixels.
+    let seg = OnnxSegmenter::load(&models().join("segmenter_sam.json")).expect("segmenter");
+    let click = Click { x: 22.0, y: 24.0, positive: true };
+    for (w, h) in [(64, 48), (48, 64)] {
+        let image = half_bright(w, h, w / 2);
+        let mask = seg.segment(&image, &[click], None).expect("segment");
+        let (rx, ry) = (16.0 * w as f32 / 64.0, 12.0 * h as f32 / 48.0);
+        let mut expected = Mask::empty(w as usize, h as usize);
+        for y in 0..h as usize {
+            for x in 0..(w / 2) as usize {
+                let (dx, dy) = ((x as f32 - click.x) / rx, (y as f32 - click.y) / ry);
+                expected.data[y * w as usize + x] = dx * dx + dy * dy < 1.0;
+            }
+        }
+        let iou = mask.iou(&expected);
+        assert!(iou > 0.9, "{w} x {h}: iou {iou}");
+    }
 }
 
 #[test]

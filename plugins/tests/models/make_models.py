@@ -97,6 +97,41 @@ def segmenter_decoder():
     return save(graph, "seg_decoder.onnx")
 
 
+def segmenter_decoder_sam():
+    """The decoder above with SAM's full interface: also mask_input, has_mask_input and orig_im_size,
+    and its masks resized to orig_im_size (a shape that depends on an input's value, as in SAM)."""
+    base = onnx.load(HERE / "seg_decoder.onnx").graph
+    nodes = [n for n in base.node if "masks" not in n.output]
+    nodes += [
+        helper.make_node("Min", ["signed_disc", "bright"], ["low_res_masks"]),
+        # mask_input and has_mask_input take part (times zero), as they do in an exported SAM decoder.
+        helper.make_node("ReduceSum", ["mask_input"], ["mask_sum"], keepdims=0),
+        helper.make_node("ReduceSum", ["has_mask_input"], ["has_sum"], keepdims=0),
+        helper.make_node("Add", ["mask_sum", "has_sum"], ["prompt_sum"]),
+        helper.make_node("Sub", ["prompt_sum", "prompt_sum"], ["prompt_zero"]),
+        helper.make_node("Add", ["low_res_masks", "prompt_zero"], ["low_res"]),
+        helper.make_node("Cast", ["orig_im_size"], ["size_hw"], to=TensorProto.INT64),
+        const("batch_chan", np.array([1, 1], dtype=np.int64)),
+        helper.make_node("Concat", ["batch_chan", "size_hw"], ["sizes"], axis=0),
+        helper.make_node("Resize", ["low_res", "", "", "sizes"], ["masks"], mode="linear"),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "decoder_sam",
+        [
+            f32("image_embeddings", [1, 1, S, S]),
+            f32("point_coords", [1, "num_points", 2]),
+            f32("point_labels", [1, "num_points"]),
+            f32("mask_input", [1, 1, S, S]),
+            f32("has_mask_input", [1]),
+            f32("orig_im_size", [2]),
+        ],
+        [f32("masks", [1, 1, "height", "width"]), f32("iou_predictions", [1, 1]), f32("low_res_masks", [1, 1, S, S])],
+        initializer=[],
+    )
+    return save(graph, "seg_decoder_sam.onnx")
+
+
 def propagator():
     """prev_image, prev_mask, image -> mask_logits: the previous mask moved SHIFT pixels right (a
     convolution with a shifted delta), intersected with the pixels of `image` brighter than mid-grey.
@@ -198,6 +233,7 @@ def main():
     sessions = {
         "seg_encoder.onnx": segmenter_encoder(),
         "seg_decoder.onnx": segmenter_decoder(),
+        "seg_decoder_sam.onnx": segmenter_decoder_sam(),
         "propagator.onnx": propagator(),
         "matcher_loftr.onnx": matcher_loftr(),
         "matcher_lightglue.onnx": matcher_lightglue(),
@@ -206,11 +242,13 @@ def main():
     for file, session in sessions.items():
         feeds = {}
         for inp in session.get_inputs():
-            shape = inp.shape
+            shape = [d if isinstance(d, int) else POINTS for d in inp.shape]
             if inp.name == "point_coords":
                 value = rng.integers(0, S, size=shape).astype(np.float32)
             elif inp.name == "point_labels":
                 value = np.array([[1, 0, 1, -1]], dtype=np.float32)
+            elif inp.name == "orig_im_size":
+                value = np.array([48, 64], dtype=np.float32)
             else:
                 # Multiples of 1/64 are exact in float32 and short in JSON.
                 value = (rng.integers(-64, 65, size=shape) / 64).astype(np.float32)
