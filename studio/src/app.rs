@@ -48,6 +48,8 @@ pub struct StudioApp {
     /// The last shape progressive training sent (normalised units).
     preview_mesh: Option<TriMesh>,
     orbit: Orbit,
+    /// The 3D view draws with wgpu (its resources are installed in the renderer).
+    gpu_view: bool,
     tab: Tab,
     /// Frame view zoom (1: the frame fits) and pan, in screen points.
     zoom: f32,
@@ -100,6 +102,7 @@ impl StudioApp {
             scene: None,
             preview_mesh: None,
             orbit: Orbit::default(),
+            gpu_view: false,
             tab: Tab::Frame,
             zoom: 1.0,
             pan: egui::Vec2::ZERO,
@@ -121,6 +124,15 @@ impl StudioApp {
     }
 
     /// Replaces the open scan by the one at `path` (a running job is cancelled first).
+    /// Draws the 3D view with wgpu when the app runs on it (eframe's default renderer).
+    pub fn with_gpu_view(mut self, render_state: Option<&eframe::egui_wgpu::RenderState>) -> Self {
+        if let Some(rs) = render_state {
+            crate::view3d_gpu::install(rs);
+            self.gpu_view = true;
+        }
+        self
+    }
+
     pub fn open_scan(&mut self, path: PathBuf) {
         self.cancel();
         let log = std::mem::take(&mut self.log);
@@ -576,7 +588,7 @@ impl StudioApp {
                     }
                 });
                 match (&self.tab, &self.scene, &self.capture_preview) {
-                    (Tab::View3d, Some(scene), _) => crate::view3d::show(ui, scene, &mut self.orbit, self.frame),
+                    (Tab::View3d, Some(scene), _) => crate::view3d::show(ui, scene, &mut self.orbit, self.frame, self.gpu_view),
                     (Tab::Capture, _, Some(preview)) if self.capture.is_some() => {
                         let size = preview.size_vec2();
                         let scale = (ui.available_width() / size.x).min(ui.available_height() / size.y);

@@ -6,6 +6,7 @@ pub mod capture;
 pub mod jobs;
 pub mod timeline;
 pub mod view3d;
+pub mod view3d_gpu;
 
 pub use app::StudioApp;
 

@@ -10,5 +10,9 @@ fn main() -> eframe::Result {
         viewport: egui::ViewportBuilder::default().with_inner_size([1280.0, 800.0]),
         ..Default::default()
     };
-    eframe::run_native("fmov studio", options, Box::new(move |_cc| Ok(Box::new(StudioApp::open(scan_path)))))
+    eframe::run_native(
+        "fmov studio",
+        options,
+        Box::new(move |cc| Ok(Box::new(StudioApp::open(scan_path).with_gpu_view(cc.wgpu_render_state.as_ref())))),
+    )
 }

@@ -1,11 +1,14 @@
-//! The 3D view: the mesh (as coloured points), every frame's camera as a frustum, the ground-truth
-//! trajectory when the scan has one, the selected frame highlighted. Orbit by dragging, zoom by
-//! scrolling. Drawn with egui's painter: a few thousand points and lines need no GPU pipeline.
+//! The 3D view: the mesh, every frame's camera as a frustum, the ground-truth trajectory when the scan
+//! has one, the selected frame highlighted. Orbit by dragging, zoom by scrolling. With wgpu (the
+//! studio's renderer) the mesh is drawn as shaded triangles by `view3d_gpu`; without it (another
+//! renderer, or a test harness without one) egui's painter draws the mesh as coloured points.
 
+use crate::view3d_gpu::{self, GpuLines, GpuMesh, ViewCamera};
 use eframe::egui;
 use fmov_core::eval::align_trajectory;
 use fmov_core::mesh::TriMesh;
 use nalgebra::{Isometry3, Point3, Rotation3, Similarity3, Vector3};
+use std::sync::Arc;
 
 /// At most this many mesh vertices are drawn.
 const MAX_POINTS: usize = 6000;
@@ -21,6 +24,8 @@ pub struct Scene {
     radius: f64,
     /// Virtual-camera poses during training (drawn blue), rather than real-camera ones (green).
     live: bool,
+    /// The whole mesh for the GPU view.
+    gpu_mesh: Arc<GpuMesh>,
 }
 
 impl Scene {
@@ -51,7 +56,11 @@ impl Scene {
             .collect();
         let truth: Vec<Point3<f64>> =
             truth.map(|t| t.iter().map(|g| Point3::from(g.inverse().translation.vector)).collect()).unwrap_or_default();
-        let mut scene = Self { points, cameras, truth, centre: Point3::origin(), radius: 1.0, live: false };
+        let positions: Vec<Point3<f64>> = mesh.positions.iter().map(|p| align.transform_point(p)).collect();
+        let normals: Vec<Vector3<f64>> = mesh.vertex_normals().iter().map(|n| align.isometry.rotation * n).collect();
+        let colours = mesh.colors.clone().unwrap_or_default();
+        let gpu_mesh = Arc::new(GpuMesh::new(&positions, &normals, &colours, &mesh.triangles));
+        let mut scene = Self { points, cameras, truth, centre: Point3::origin(), radius: 1.0, live: false, gpu_mesh };
         scene.frame_everything();
         scene
     }
@@ -96,8 +105,40 @@ impl Default for Orbit {
     }
 }
 
-/// Draws `scene` into the available space; `selected` is highlighted.
-pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize) {
+/// A line segment of the view in scene coordinates, with its colour and width (points; the GPU view
+/// draws every line one pixel wide).
+type Segment = (Point3<f64>, Point3<f64>, egui::Color32, f32);
+
+/// The trajectories and camera frustums.
+fn segments(scene: &Scene, selected: usize) -> Vec<Segment> {
+    let mut out = Vec::new();
+    let grey = egui::Color32::from_gray(150);
+    out.extend(scene.truth.windows(2).map(|w| (w[0], w[1], grey, 1.0)));
+    let size = 0.08 * scene.radius;
+    for (i, camera) in scene.cameras.iter().enumerate() {
+        let Some((centre, rotation)) = camera else { continue };
+        let highlight = i == selected;
+        let colour = match (highlight, scene.live) {
+            (true, _) => egui::Color32::YELLOW,
+            (false, true) => egui::Color32::from_rgb(80, 150, 255),
+            (false, false) => egui::Color32::from_rgb(70, 190, 90),
+        };
+        let (width, s) = if highlight { (2.0, 2.0 * size) } else { (0.8, size) };
+        let corners: Vec<Point3<f64>> = [(-1.0, -0.75), (1.0, -0.75), (1.0, 0.75), (-1.0, 0.75)]
+            .iter()
+            .map(|&(x, y)| centre + rotation * Vector3::new(x, y, 1.5) * s)
+            .collect();
+        for j in 0..4 {
+            out.push((*centre, corners[j], colour, width));
+            out.push((corners[j], corners[(j + 1) % 4], colour, width));
+        }
+    }
+    out
+}
+
+/// Draws `scene` into the available space; `selected` is highlighted. `gpu`: the wgpu resources of
+/// `view3d_gpu` are installed.
+pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize, gpu: bool) {
     let size = ui.available_size();
     let (rect, response) = ui.allocate_exact_size(size, egui::Sense::click_and_drag());
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
@@ -110,44 +151,45 @@ pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize
         let scroll = ui.input(|i| i.smooth_scroll_delta.y);
         orbit.zoom = (orbit.zoom * (1.0 + f64::from(scroll) * 0.002)).clamp(0.2, 10.0);
     }
+    let view = Rotation3::from_euler_angles(orbit.pitch, 0.0, 0.0) * Rotation3::from_euler_angles(0.0, orbit.yaw, 0.0);
+    // Focal length in points: the projection the painter and the GPU view share.
+    let focal = f64::from(rect.width().min(rect.height())) * 0.45 * orbit.zoom;
+    let distance = 3.0 * scene.radius;
+    let lines = segments(scene, selected);
+    if gpu {
+        let mut gpu_lines = GpuLines {
+            key: scene.gpu_mesh.id.wrapping_mul(1_000_003).wrapping_add(selected as u64),
+            vertices: Vec::new(),
+        };
+        for (a, b, colour, _) in &lines {
+            gpu_lines.segment(*a, *b, *colour);
+        }
+        let camera =
+            ViewCamera::new(&view, &scene.centre, distance, focal, [f64::from(rect.width()), f64::from(rect.height())]);
+        ui.painter().add(view3d_gpu::callback(
+            rect,
+            scene.gpu_mesh.clone(),
+            Arc::new(gpu_lines),
+            camera,
+            ui.ctx().pixels_per_point(),
+        ));
+        return;
+    }
     let painter = ui.painter_at(rect);
     painter.rect_filled(rect, 0.0, egui::Color32::from_gray(25));
-    let view = Rotation3::from_euler_angles(orbit.pitch, 0.0, 0.0) * Rotation3::from_euler_angles(0.0, orbit.yaw, 0.0);
-    let focal = f64::from(rect.width().min(rect.height())) * 0.9 * orbit.zoom;
-    let distance = 3.0 * scene.radius;
     let project = |p: &Point3<f64>| -> Option<egui::Pos2> {
         let q = view * (p - scene.centre);
         let z = q.z + distance;
-        (z > 1e-6).then(|| rect.center() + egui::vec2((focal * q.x / z) as f32, (focal * q.y / z) as f32) * 0.5)
+        (z > 1e-6).then(|| rect.center() + egui::vec2((focal * q.x / z) as f32, (focal * q.y / z) as f32))
     };
     for (p, colour) in &scene.points {
         if let Some(s) = project(p) {
             painter.circle_filled(s, 1.2, *colour);
         }
     }
-    let truth: Vec<egui::Pos2> = scene.truth.iter().filter_map(project).collect();
-    painter.add(egui::Shape::line(truth, egui::Stroke::new(1.0, egui::Color32::from_gray(150))));
-    let size = 0.08 * scene.radius;
-    for (i, camera) in scene.cameras.iter().enumerate() {
-        let Some((centre, rotation)) = camera else { continue };
-        let highlight = i == selected;
-        let colour = match (highlight, scene.live) {
-            (true, _) => egui::Color32::YELLOW,
-            (false, true) => egui::Color32::from_rgb(80, 150, 255),
-            (false, false) => egui::Color32::from_rgb(70, 190, 90),
-        };
-        let stroke = egui::Stroke::new(if highlight { 2.0 } else { 0.8 }, colour);
-        let s = if highlight { 2.0 * size } else { size };
-        let corners: Vec<Point3<f64>> = [(-1.0, -0.75), (1.0, -0.75), (1.0, 0.75), (-1.0, 0.75)]
-            .iter()
-            .map(|&(x, y)| centre + rotation * Vector3::new(x, y, 1.5) * s)
-            .collect();
-        let (Some(c), Some(k)) = (project(centre), corners.iter().map(project).collect::<Option<Vec<_>>>()) else {
-            continue;
-        };
-        for j in 0..4 {
-            painter.line_segment([c, k[j]], stroke);
-            painter.line_segment([k[j], k[(j + 1) % 4]], stroke);
+    for (a, b, colour, width) in lines {
+        if let (Some(a), Some(b)) = (project(&a), project(&b)) {
+            painter.line_segment([a, b], egui::Stroke::new(width, colour));
         }
     }
 }

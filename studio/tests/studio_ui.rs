@@ -37,15 +37,25 @@ fn harness(scan: PathBuf) -> Harness<'static, StudioApp> {
 
 /// A harness that records how long each of the app's UI passes takes (the UI thread's own work).
 fn timed_harness(scan: PathBuf, times: Rc<RefCell<Vec<Duration>>>) -> Harness<'static, StudioApp> {
+    // The app's 3D view installs its wgpu pipelines into the renderer, as it does in eframe.
+    let render_state = egui_kittest::wgpu::create_render_state(
+        egui_kittest::wgpu::default_wgpu_setup(),
+        eframe::egui_wgpu::RendererOptions::PREDICTABLE,
+    );
+    let app = StudioApp::open(scan).with_gpu_view(Some(&render_state));
     // Thumbnails load a few per pass, so the UI settles in up to ~10 passes.
-    Harness::builder().with_size(egui::vec2(1280.0, 800.0)).with_max_steps(16).wgpu().build_ui_state(
-        move |ui, app: &mut StudioApp| {
-            let t0 = Instant::now();
-            app.ui(ui);
-            times.borrow_mut().push(t0.elapsed());
-        },
-        StudioApp::open(scan),
-    )
+    Harness::builder()
+        .with_size(egui::vec2(1280.0, 800.0))
+        .with_max_steps(16)
+        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(render_state))
+        .build_ui_state(
+            move |ui, app: &mut StudioApp| {
+                let t0 = Instant::now();
+                app.ui(ui);
+                times.borrow_mut().push(t0.elapsed());
+            },
+            app,
+        )
 }
 
 /// Steps the UI until the background job is done (the UI keeps running meanwhile).
@@ -160,8 +170,22 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     assert!(metrics.hd_rmse_mm.is_some());
     // The 3D view opens on the result: every frame's camera is drawn.
     assert_eq!(h.state().cameras_in_view(), 60);
-    h.get_by_label("3D view");
+    let view = h.get_by_label("3D view").rect();
     save_screen(&mut h, "reconstructed_3d");
+    // The GPU view draws the mesh as solid shaded triangles: around the view's centre (the scene's
+    // centre) every pixel is surface, in several shades; the painter's points would leave gaps.
+    let screen = h.render().expect("render");
+    let ppp = h.ctx.pixels_per_point();
+    let (cx, cy) = ((view.center().x * ppp) as i64, (view.center().y * ppp) as i64);
+    let mut shades = std::collections::BTreeSet::new();
+    for dy in -6..=6 {
+        for dx in -6..=6 {
+            let p = screen.get_pixel((cx + dx) as u32, (cy + dy) as u32).0;
+            assert!(p[..3].iter().any(|&v| v.abs_diff(25) > 12), "background at ({dx}, {dy}) from the centre: {p:?}");
+            shades.insert(p[..3].to_vec());
+        }
+    }
+    assert!(shades.len() > 5, "a flat patch, not a shaded surface: {shades:?}");
 
     h.get_by_label("Export GLB").click();
     h.run();
