@@ -108,6 +108,17 @@ impl InputFrame {
     }
 }
 
+/// Height and width of the planes of a mask-logits tensor: its last two dimensions, or for NHWC
+/// models with a trailing channel of 1 ([1, H, W, 1]) the two before it. None when it has no plane.
+pub fn plane_size(shape: &[usize], layout: Layout) -> Option<(usize, usize)> {
+    let dims = match (layout, shape) {
+        (Layout::Nhwc, [.., h, w, 1]) => (*h, *w),
+        (_, [.., h, w]) => (*h, *w),
+        _ => return None,
+    };
+    (dims.0 > 0 && dims.1 > 0).then_some(dims)
+}
+
 /// Bilinear sample of a row-major plane, clamped at the borders.
 fn bilinear(plane: &[f32], w: usize, h: usize, u: f64, v: f64) -> f32 {
     let u = u.clamp(0.0, (w - 1) as f64);
@@ -148,6 +159,15 @@ mod tests {
         }
         let f = InputFrame::new(&manifest(Resize::LongestSide, [32, 32]), 64, 48);
         assert_eq!(f.content, [32, 24], "SAM keeps the aspect ratio and pads the bottom");
+    }
+
+    #[test]
+    fn logits_planes_are_found_in_either_layout() {
+        assert_eq!(plane_size(&[1, 1, 48, 64], Layout::Nchw), Some((48, 64)));
+        assert_eq!(plane_size(&[1, 3, 48, 64], Layout::Nchw), Some((48, 64)));
+        assert_eq!(plane_size(&[1, 48, 64, 1], Layout::Nhwc), Some((48, 64)));
+        assert_eq!(plane_size(&[64], Layout::Nchw), None);
+        assert_eq!(plane_size(&[1, 0, 64], Layout::Nchw), None);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! Mask propagator: previous frame + its mask + the current frame -> the current frame's mask logits.
 
 use crate::PluginError;
-use crate::input_frame::InputFrame;
+use crate::input_frame::{InputFrame, plane_size};
 use crate::manifest::{Manifest, PluginRole};
 use crate::runtime::{Dim, InputWant, OnnxModel, OutputWant};
 use crate::segmenter::image_dims;
@@ -63,11 +63,9 @@ impl MaskTracker for OnnxPropagator {
             _ => image.clone(),
         })?;
         let logits = out.require("mask_logits")?;
-        let rank = logits.shape.len();
-        if rank < 2 || logits.data.is_empty() {
+        let Some((oh, ow)) = plane_size(&logits.shape, self.manifest.layout).filter(|_| !logits.data.is_empty()) else {
             return Err(out.bad_shape(logits, "[..., height, width] mask logits").into());
-        }
-        let (oh, ow) = (logits.shape[rank - 2], logits.shape[rank - 1]);
+        };
         Ok(frame.logits_to_mask(&logits.data[..oh * ow], ow, oh, self.manifest.mask_threshold))
     }
 }

@@ -2,7 +2,7 @@
 //! and a prompt decoder taking the clicks as points with labels.
 
 use crate::PluginError;
-use crate::input_frame::InputFrame;
+use crate::input_frame::{InputFrame, plane_size};
 use crate::manifest::{Layout, Manifest, PluginRole};
 use crate::runtime::{Dim, InputWant, OnnxModel, OutputWant};
 use fmov_core::masks::segment::Segmenter;
@@ -145,11 +145,9 @@ impl OnnxSegmenter {
             _ => vec![0.0; shape.iter().product()],
         })?;
         let logits = out.require("mask_logits")?;
-        let rank = logits.shape.len();
-        if rank < 2 || logits.data.is_empty() {
+        let Some((oh, ow)) = plane_size(&logits.shape, self.manifest.layout).filter(|_| !logits.data.is_empty()) else {
             return Err(out.bad_shape(logits, "[..., height, width] mask logits").into());
-        }
-        let (oh, ow) = (logits.shape[rank - 2], logits.shape[rank - 1]);
+        };
         let planes = logits.data.len() / (oh * ow);
         // Multi-mask output: the plane the model scores best.
         let best = out
