@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use fmov_core::matching::{MATCHES_FILE, MatchSet, match_scan_builtin};
 use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::cameras::CameraModel;
-use fmov_core::pose_free::{PoseFreeConfig, PoseFreeResult, reconstruct_pose_free};
+use fmov_core::pose_free::{POSE_FREE_CHECKPOINT, PoseFreeConfig, PoseFreeResult, reconstruct_pose_free_resumable};
 use fmov_core::reconstruct::Progress;
 use fmov_core::scan::Scan;
 use fmov_core::texturing::{PhotoFrames, texture_mesh};
@@ -109,7 +109,9 @@ pub fn run_and_write(
         (true, None) => Some(load_or_match(scan, config.match_interval, out, false)?),
     };
     let matches = if config.match_loss { matches.or(loaded.as_ref()) } else { None };
-    let result = reconstruct_pose_free(scan, config, matches, on_progress, cancel)?;
+    // Progressive training checkpoints here; a cancelled or killed run resumes when run again.
+    let checkpoint = out.join(POSE_FREE_CHECKPOINT);
+    let result = reconstruct_pose_free_resumable(scan, config, matches, Some(&checkpoint), on_progress, cancel)?;
     // Frames that lost track would paint the texture with the wrong surface: project only the others.
     let trusted = result.trusted_poses();
     let bake = |mesh: &TriMesh, size: u32| -> Result<TriMesh> {

@@ -121,7 +121,7 @@ const SNAPSHOT_EVERY: usize = 100;
 /// Seconds of training between checkpoints.
 pub const CHECKPOINT_EVERY_S: f64 = 20.0;
 
-fn fingerprint(data: &TrainData) -> String {
+pub(crate) fn fingerprint(data: &TrainData) -> String {
     let k = data.camera.intrinsics;
     let areas: usize = data.frames.iter().map(|f| f.mask_area).sum();
     format!("{} frames, {} x {}, fx {}, mask pixels {areas}", data.frames.len(), k.width, k.height, k.fx)

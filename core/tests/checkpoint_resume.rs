@@ -58,3 +58,105 @@ fn broken_checkpoints_are_reported() {
     std::fs::write(&path, b"something else entirely").expect("write");
     assert!(checkpoint::load(&path).is_err());
 }
+
+/// Pose-free progressive training stopped between groups (cancelled, as a kill would stop it after
+/// its last checkpoint) and run again continues from its checkpoint, across a shape reset, and ends
+/// exactly where the uninterrupted run ends.
+#[test]
+fn pose_free_training_resumes_where_it_stopped() {
+    use fmov_core::pose_free::{PoseFreeConfig, reconstruct_pose_free_resumable};
+    use fmov_core::reconstruct::{Progress, ReconstructError};
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let (dir, scan) = synthetic_scan(
+        "005_tomato_soup_can",
+        &SynthOptions { frames: 12, seed: 4, width: 160, height: 120, focal: 154.0, ..Default::default() },
+    );
+    let base = PoseFreeConfig::default();
+    let config = PoseFreeConfig {
+        train: TrainConfig { rays_per_step: 192, ..base.train.clone() },
+        match_loss: false,
+        group_size: 2,
+        first_steps: 30,
+        steps_per_group: 8,
+        recovery_steps: 10,
+        final_steps: 10,
+        consolidate_every: 2,
+        consolidate_steps: 6,
+        // The synthetic object turns ~4 degrees a frame: a reset falls after the checkpoint.
+        reset_degrees: 30.0,
+        refine: false,
+        checkpoint_every_s: 0.0,
+        ..base
+    };
+    let never = AtomicBool::new(false);
+    let straight = reconstruct_pose_free_resumable(&scan, &config, None, None, &mut |_| {}, &never).expect("straight");
+
+    let path = dir.path().join("checkpoint_pose_free.bin");
+    let cancel = AtomicBool::new(false);
+    let stop = |p: Progress| {
+        if let Progress::Frames(f) = p
+            && f.added >= 6
+        {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    };
+    let mut stop = stop;
+    let first = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut stop, &cancel);
+    assert!(matches!(first, Err(ReconstructError::Cancelled { .. })), "{first:?}");
+    assert!(path.is_file() && path.with_extension("json").is_file(), "no checkpoint left by the stopped run");
+
+    let mut warnings = Vec::new();
+    let resumed = reconstruct_pose_free_resumable(
+        &scan,
+        &config,
+        None,
+        Some(&path),
+        &mut |p| {
+            if let Progress::Warning(w) = p {
+                warnings.push(w);
+            }
+        },
+        &never,
+    )
+    .expect("resumed");
+    assert!(warnings.iter().any(|w| w.starts_with("resuming progressive training")), "{warnings:?}");
+    assert!(
+        !straight.resets.is_empty() && resumed.resets == straight.resets,
+        "{:?} {:?}",
+        resumed.resets,
+        straight.resets
+    );
+    assert_eq!(resumed.virtual_frames.len(), straight.virtual_frames.len());
+    for (a, b) in resumed.virtual_frames.iter().zip(&straight.virtual_frames) {
+        assert_eq!(a.pose, b.pose, "frame {}: the resumed run ends elsewhere", a.frame);
+    }
+    assert!(!path.is_file(), "a finished run removes its checkpoint");
+
+    // A checkpoint made with other settings is not used.
+    let mut stop = |p: Progress| {
+        if let Progress::Frames(f) = p
+            && f.added >= 4
+        {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    };
+    cancel.store(false, Ordering::Relaxed);
+    let _ = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut stop, &cancel);
+    let other = PoseFreeConfig { steps_per_group: 9, ..config };
+    let mut warnings = Vec::new();
+    let _ = reconstruct_pose_free_resumable(
+        &scan,
+        &other,
+        None,
+        Some(&path),
+        &mut |p| {
+            if let Progress::Warning(w) = p {
+                warnings.push(w);
+            }
+        },
+        &never,
+    )
+    .expect("other settings");
+    assert!(warnings.iter().any(|w| w.contains("other settings or data")), "{warnings:?}");
+}

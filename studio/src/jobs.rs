@@ -12,7 +12,7 @@ use fmov_core::masks::segment::GraphCutSegmenter;
 use fmov_core::masks::track::BuiltinTracker;
 use fmov_core::matching::{MatchSet, match_scan_builtin};
 use fmov_core::mesh::TriMesh;
-use fmov_core::pose_free::reconstruct_pose_free;
+use fmov_core::pose_free::{POSE_FREE_CHECKPOINT, reconstruct_pose_free_resumable};
 use fmov_core::reconstruct::{FramesProgress, Preset, Progress, reconstruct_known_poses};
 use fmov_core::scan::{Scan, write_poses_in};
 use fmov_core::texturing::{PhotoFrames, TextureError, texture_mesh};
@@ -269,7 +269,15 @@ fn run_reconstruction(
                 config.steps_per_group = request.steps;
             }
             let matches = load_or_match(scan, config.match_interval, tx, cancel)?;
-            let r = reconstruct_pose_free(scan, &config, Some(&matches), &mut progress, cancel)?;
+            let checkpoint = folder.join(POSE_FREE_CHECKPOINT);
+            let r = reconstruct_pose_free_resumable(
+                scan,
+                &config,
+                Some(&matches),
+                Some(&checkpoint),
+                &mut progress,
+                cancel,
+            )?;
             let _ = tx.send(Event::Phase("baking the texture".into()));
             let trusted = r.trusted_poses();
             let frames = PhotoFrames { scan, poses: &trusted };

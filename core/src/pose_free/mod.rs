@@ -3,6 +3,7 @@
 //! RANSAC EPnP and a global refinement with per-frame 6-DoF poses in the real camera.
 
 pub mod cameras;
+pub mod checkpoint;
 pub mod diagnose;
 pub mod to_real;
 
@@ -20,9 +21,14 @@ use cameras::{CameraModel, RayCamera, ray_camera};
 use nalgebra::{Isometry3, Matrix3, Point2};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
+
+/// File name of a pose-free run's checkpoint in its output folder (its loop state sits beside it, as
+/// `.json`).
+pub const POSE_FREE_CHECKPOINT: &str = "checkpoint_pose_free.bin";
 
 /// The method's settings; the defaults are what the README's figures were measured with.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -67,6 +73,9 @@ pub struct PoseFreeConfig {
     /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
     pub lost_iou: f64,
     pub seed: u64,
+    /// With a checkpoint path: seconds between checkpoints of progressive training (taken between
+    /// groups; 0: after every group).
+    pub checkpoint_every_s: f64,
 }
 
 impl Default for PoseFreeConfig {
@@ -121,6 +130,7 @@ impl Default for PoseFreeConfig {
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
+            checkpoint_every_s: crate::reconstruct::CHECKPOINT_EVERY_S,
         }
     }
 }
@@ -188,6 +198,20 @@ pub fn reconstruct_pose_free(
     progress: &mut dyn FnMut(Progress),
     cancel: &AtomicBool,
 ) -> Result<PoseFreeResult, ReconstructError> {
+    reconstruct_pose_free_resumable(scan, config, matches, None, progress, cancel)
+}
+
+/// [`reconstruct_pose_free`] with a checkpoint: progressive training saves its state at `checkpoint`
+/// between groups (every `config.checkpoint_every_s`), and a run that finds a checkpoint made with the
+/// same settings on the same data continues from it. The checkpoint is removed when the run ends.
+pub fn reconstruct_pose_free_resumable(
+    scan: &Scan,
+    config: &PoseFreeConfig,
+    matches: Option<&MatchSet>,
+    checkpoint: Option<&Path>,
+    progress: &mut dyn FnMut(Progress),
+    cancel: &AtomicBool,
+) -> Result<PoseFreeResult, ReconstructError> {
     let mut phases = Vec::new();
     let t0 = Instant::now();
     progress(Progress::Phase("loading"));
@@ -207,6 +231,11 @@ pub fn reconstruct_pose_free(
     }
     let usable = data.usable.clone();
     let skipped_frames = data.skipped.clone();
+    let fingerprint = format!(
+        "{}; {matches_used} matches; {}",
+        crate::reconstruct::fingerprint(&data),
+        serde_json::to_string(config).unwrap_or_default()
+    );
     let data = Arc::new(data);
     phases.push(PhaseTime { phase: "loading", wall_s: t0.elapsed().as_secs_f64() });
 
@@ -215,21 +244,53 @@ pub fn reconstruct_pose_free(
     let t1 = Instant::now();
     let six_dof = config.six_dof || config.camera == CameraModel::Real;
     let mlp_config = PoseMlpConfig { six_dof, ..config.pose_mlp };
-    let poses = MlpPoses::new(mlp_config, base, config.pose_lr, config.seed);
     let identity_frames = vec![RayFrame::new(&Isometry3::identity(), &IDENTITY); n];
     let mut train = config.train.clone();
     train.seed = config.seed;
-    let mut trainer = Trainer::new(train, data.clone(), identity_frames.clone());
+    let resume = match checkpoint.map(|p| checkpoint::load(p, &fingerprint)) {
+        Some(Ok(found)) => found,
+        Some(Err(why)) => {
+            progress(Progress::Warning(format!("{why}: starting afresh")));
+            None
+        }
+        None => None,
+    };
+    let (mut trainer, poses, mut state) = match resume {
+        Some((trainer_state, state)) => {
+            progress(Progress::Warning(format!(
+                "resuming progressive training from its checkpoint: {} frames added, step {}",
+                state.added.len(),
+                state.step
+            )));
+            (Trainer::from_state(trainer_state, data.clone(), identity_frames.clone()), state.poses.clone(), state)
+        }
+        None => {
+            let poses = MlpPoses::new(mlp_config, base, config.pose_lr, config.seed);
+            let state = checkpoint::Progressive {
+                fingerprint: fingerprint.clone(),
+                step: 0,
+                next_group: 0,
+                added: Vec::new(),
+                resets: Vec::new(),
+                reset_ref: None,
+                samples: 0,
+                anneal_steps: Some(config.first_steps.max(1)),
+                poses: poses.clone(),
+            };
+            (Trainer::new(train, data.clone(), identity_frames.clone()), poses, state)
+        }
+    };
     trainer.use_pose_mlp(poses, (config.camera != CameraModel::Real).then(|| views.clone()));
     trainer.set_matches(Arc::new(pair_rays));
-    trainer.anneal_steps = Some(config.first_steps.max(1));
-    let mut samples = 0usize;
+    trainer.anneal_steps = state.anneal_steps;
+    let mut samples = state.samples;
     let mut last = StepStats::default();
-    let mut added: Vec<usize> = Vec::new();
-    let mut resets = Vec::new();
-    let mut reset_ref: Option<usize> = None;
+    let mut added = std::mem::take(&mut state.added);
+    let mut resets = std::mem::take(&mut state.resets);
+    let mut reset_ref = state.reset_ref;
+    let mut last_save = Instant::now();
     let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
-    for (g, group) in groups.iter().enumerate() {
+    for (g, group) in groups.iter().enumerate().skip(state.next_group) {
         let mlp = trainer.pose_mlp_mut().ok_or(ReconstructError::NoSurface)?;
         for &f in group {
             let tail = &added[added.len().saturating_sub(2)..];
@@ -304,6 +365,24 @@ pub fn reconstruct_pose_free(
             if let Some(m) = trainer.pose_mlp_mut() {
                 m.frozen = false;
             }
+        }
+        if let Some(path) = checkpoint
+            && last_save.elapsed().as_secs_f64() >= config.checkpoint_every_s
+            && let Some(poses) = trainer.pose_mlp()
+        {
+            let state = checkpoint::Progressive {
+                fingerprint: fingerprint.clone(),
+                step: trainer.step,
+                next_group: g + 1,
+                added: added.clone(),
+                resets: resets.clone(),
+                reset_ref,
+                samples,
+                anneal_steps: trainer.anneal_steps,
+                poses: poses.clone(),
+            };
+            checkpoint::save(path, &trainer.state(&fingerprint), &state)?;
+            last_save = Instant::now();
         }
     }
     // All frames together, newest and oldest alike.
@@ -393,6 +472,9 @@ pub fn reconstruct_pose_free(
     phases.push(PhaseTime { phase: "meshing", wall_s: t4.elapsed().as_secs_f64() });
     let train_s =
         progressive_s + phases.iter().filter(|p| p.phase == "global refinement").map(|p| p.wall_s).sum::<f64>();
+    if let Some(path) = checkpoint {
+        checkpoint::remove(path);
+    }
     Ok(PoseFreeResult {
         mesh,
         poses,

@@ -12,7 +12,7 @@ use super::adam::Adam;
 use crate::pose_mlp::{PoseMlp, PoseMlpConfig, PoseScratch, VirtualPose};
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Anchor {
     rotation: UnitQuaternion<f64>,
     log_distance: f64,
@@ -25,7 +25,8 @@ impl Default for Anchor {
     }
 }
 
-#[derive(Debug, Clone)]
+/// Serialisable: a pose-free checkpoint carries it between groups.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct MlpPoses {
     pub net: PoseMlp,
     adam: Adam,
