@@ -94,32 +94,29 @@ fn pose_free_training_resumes_where_it_stopped() {
 
     let path = dir.path().join("checkpoint_pose_free.bin");
     let cancel = AtomicBool::new(false);
-    let stop = |p: Progress| {
+    let mut stop = |p: Progress| {
         if let Progress::Frames(f) = p
             && f.added >= 6
         {
             cancel.store(true, Ordering::Relaxed);
         }
     };
-    let mut stop = stop;
     let first = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut stop, &cancel);
     assert!(matches!(first, Err(ReconstructError::Cancelled { .. })), "{first:?}");
     assert!(path.is_file() && path.with_extension("json").is_file(), "no checkpoint left by the stopped run");
 
-    let mut warnings = Vec::new();
-    let resumed = reconstruct_pose_free_resumable(
-        &scan,
-        &config,
-        None,
-        Some(&path),
-        &mut |p| {
+    // A run to the end from the checkpoint at `path`, with the warnings it gave.
+    let run_again = |config: &PoseFreeConfig| {
+        let mut warnings = Vec::new();
+        let mut collect = |p: Progress| {
             if let Progress::Warning(w) = p {
                 warnings.push(w);
             }
-        },
-        &never,
-    )
-    .expect("resumed");
+        };
+        let result = reconstruct_pose_free_resumable(&scan, config, None, Some(&path), &mut collect, &never);
+        (result.expect("a run to the end"), warnings)
+    };
+    let (resumed, warnings) = run_again(&config);
     assert!(warnings.iter().any(|w| w.starts_with("resuming progressive training")), "{warnings:?}");
     assert!(
         !straight.resets.is_empty() && resumed.resets == straight.resets,
@@ -143,20 +140,6 @@ fn pose_free_training_resumes_where_it_stopped() {
     };
     cancel.store(false, Ordering::Relaxed);
     let _ = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut stop, &cancel);
-    let other = PoseFreeConfig { steps_per_group: 9, ..config };
-    let mut warnings = Vec::new();
-    let _ = reconstruct_pose_free_resumable(
-        &scan,
-        &other,
-        None,
-        Some(&path),
-        &mut |p| {
-            if let Progress::Warning(w) = p {
-                warnings.push(w);
-            }
-        },
-        &never,
-    )
-    .expect("other settings");
+    let (_, warnings) = run_again(&PoseFreeConfig { steps_per_group: 9, ..config.clone() });
     assert!(warnings.iter().any(|w| w.contains("other settings or data")), "{warnings:?}");
 }
