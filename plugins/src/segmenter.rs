@@ -51,7 +51,6 @@ impl OnnxSegmenter {
             Some(shape) => shape.into_iter().map(Dim::Exact).collect(),
             None => vec![Dim::Model; 4],
         };
-        let scalar_or_vector = |n: usize| vec![Dim::Default(n)];
         let decoder = OnnxModel::load(
             path,
             &manifest.model_path(dec),
@@ -61,11 +60,11 @@ impl OnnxSegmenter {
                 InputWant::new("point_coords", vec![Dim::Exact(1), Dim::Default(DEFAULT_POINTS), Dim::Exact(2)], true),
                 InputWant::new("point_labels", vec![Dim::Exact(1), Dim::Default(DEFAULT_POINTS)], true),
                 InputWant::new("mask_input", vec![Dim::Model; 4], false),
-                InputWant::new("has_mask_input", scalar_or_vector(1), false),
+                InputWant::new("has_mask_input", vec![Dim::Default(1)], false),
                 // Its value sizes the output masks: frozen, checked at load with the input size.
                 InputWant {
                     frozen: Some(vec![manifest.input_size[1] as f32, manifest.input_size[0] as f32]),
-                    ..InputWant::new("orig_im_size", scalar_or_vector(2), false)
+                    ..InputWant::new("orig_im_size", vec![Dim::Default(2)], false)
                 },
             ],
             &[OutputWant { meaning: "mask_logits", required: true }, OutputWant { meaning: "scores", required: false }],

@@ -27,6 +27,23 @@ pub struct Progressive {
     pub poses: MlpPoses,
 }
 
+impl Progressive {
+    /// The state before the first group.
+    pub fn start(fingerprint: String, poses: MlpPoses, anneal_steps: Option<usize>) -> Self {
+        Self {
+            fingerprint,
+            step: 0,
+            next_group: 0,
+            added: Vec::new(),
+            resets: Vec::new(),
+            reset_ref: None,
+            samples: 0,
+            anneal_steps,
+            poses,
+        }
+    }
+}
+
 fn sidecar(path: &Path) -> PathBuf {
     path.with_extension("json")
 }

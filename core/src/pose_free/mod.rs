@@ -255,42 +255,38 @@ pub fn reconstruct_pose_free_resumable(
         }
         None => None,
     };
-    let (mut trainer, poses, mut state) = match resume {
+    let (mut trainer, state) = match resume {
         Some((trainer_state, state)) => {
             progress(Progress::Warning(format!(
                 "resuming progressive training from its checkpoint: {} frames added, step {}",
                 state.added.len(),
                 state.step
             )));
-            (Trainer::from_state(trainer_state, data.clone(), identity_frames.clone()), state.poses.clone(), state)
+            (Trainer::from_state(trainer_state, data.clone(), identity_frames.clone()), state)
         }
         None => {
             let poses = MlpPoses::new(mlp_config, base, config.pose_lr, config.seed);
-            let state = checkpoint::Progressive {
-                fingerprint: fingerprint.clone(),
-                step: 0,
-                next_group: 0,
-                added: Vec::new(),
-                resets: Vec::new(),
-                reset_ref: None,
-                samples: 0,
-                anneal_steps: Some(config.first_steps.max(1)),
-                poses: poses.clone(),
-            };
-            (Trainer::new(train, data.clone(), identity_frames.clone()), poses, state)
+            let state = checkpoint::Progressive::start(fingerprint.clone(), poses, Some(config.first_steps.max(1)));
+            (Trainer::new(train, data.clone(), identity_frames.clone()), state)
         }
     };
+    let checkpoint::Progressive {
+        next_group,
+        mut added,
+        mut resets,
+        mut reset_ref,
+        mut samples,
+        anneal_steps,
+        poses,
+        ..
+    } = state;
     trainer.use_pose_mlp(poses, (config.camera != CameraModel::Real).then(|| views.clone()));
     trainer.set_matches(Arc::new(pair_rays));
-    trainer.anneal_steps = state.anneal_steps;
-    let mut samples = state.samples;
+    trainer.anneal_steps = anneal_steps;
     let mut last = StepStats::default();
-    let mut added = std::mem::take(&mut state.added);
-    let mut resets = std::mem::take(&mut state.resets);
-    let mut reset_ref = state.reset_ref;
     let mut last_save = Instant::now();
     let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
-    for (g, group) in groups.iter().enumerate().skip(state.next_group) {
+    for (g, group) in groups.iter().enumerate().skip(next_group) {
         let mlp = trainer.pose_mlp_mut().ok_or(ReconstructError::NoSurface)?;
         for &f in group {
             let tail = &added[added.len().saturating_sub(2)..];
