@@ -50,14 +50,21 @@ pub enum Preset {
 }
 
 impl Preset {
-    /// Measured on the 100-frame hand-held mustard scans (README): longer training does not yet pay
-    /// off where a hand hides the object (the down-weighted mask lets bulges grow there), so
-    /// `default` runs the fast settings until that is fixed; `quality` trains twice as long.
+    /// The known-pose settings of a preset. All three keep the surface sharp (a floor under NeuS's
+    /// sharpness) and bound the pull of rays outside the mask (a hand in front of the object): without
+    /// both, the surface drifts ~2 mm outwards and longer training does not pay off (README).
     pub fn config(self) -> TrainConfig {
-        let base = TrainConfig::default();
+        let base = TrainConfig { min_inv_s_end: 100.0, mask_negative_knee: 0.5, ..TrainConfig::default() };
         match self {
-            Preset::Fast | Preset::Default => base,
-            Preset::Quality => TrainConfig { steps: 2000, upsample: vec![(500, 64, 64), (1000, 128, 96)], ..base },
+            Preset::Fast => TrainConfig {
+                steps: 600,
+                rays_per_step: 768,
+                upsample: vec![(150, 64, 64), (300, 128, 96)],
+                lr_sdf: 5e-3,
+                ..base
+            },
+            Preset::Default => TrainConfig { steps: 2000, upsample: vec![(800, 64, 64), (1400, 128, 96)], ..base },
+            Preset::Quality => TrainConfig { steps: 4000, upsample: vec![(1600, 64, 64), (2800, 128, 96)], ..base },
         }
     }
 

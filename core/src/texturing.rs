@@ -15,6 +15,7 @@ use crate::synth::raster::{rasterise, unoccluded};
 use crate::synth::texture::sample_bilinear;
 use crate::train::data::Normalisation;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
+use rayon::prelude::*;
 use thiserror::Error;
 
 /// At most this many frames are projected (evenly spread): more adds time, not detail.
@@ -92,9 +93,10 @@ fn load_views(mesh: &TriMesh, frames: &PhotoFrames) -> Result<Vec<View>, ScanErr
         frames.poses.iter().enumerate().filter_map(|(f, p)| p.map(|p| (f, p))).collect();
     let stride = posed.len().div_ceil(MAX_FRAMES).max(1);
     let k = frames.scan.camera.intrinsics;
-    posed
-        .iter()
-        .step_by(stride)
+    // Decoding a frame and rasterising the mesh into it are independent per frame.
+    let chosen: Vec<(usize, Isometry3<f64>)> = posed.into_iter().step_by(stride).collect();
+    chosen
+        .par_iter()
         .map(|&(f, pose)| {
             Ok(View {
                 image: frames.scan.load_frame(f)?,

@@ -24,6 +24,11 @@ pub struct FieldConfig {
     pub view_dependent: bool,
 }
 
+impl FieldConfig {
+    /// NeuS's initial variance (inv_s = exp(3) = 20): a soft surface that any first view can move.
+    pub const INITIAL_VARIANCE: f32 = 0.3;
+}
+
 fn yes() -> bool {
     true
 }
@@ -64,7 +69,7 @@ impl Fields {
         let sdf = Grid::new(config.sdf_res, 1, |p| vec![(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - r]);
         let colour = Grid::new(config.colour_res, config.colour_features, |_| vec![0.0; config.colour_features]);
         let mlp = Mlp::new(&[colour_input_size(config.colour_features), config.colour_hidden, 3], 0.0, rng);
-        Self { sdf, colour, mlp, variance: 0.3, view_dependent: config.view_dependent }
+        Self { sdf, colour, mlp, variance: FieldConfig::INITIAL_VARIANCE, view_dependent: config.view_dependent }
     }
 
     pub fn inv_s(&self) -> f32 {

@@ -71,7 +71,7 @@ impl Mlp {
             let (w, b) = self.params[p..p + n_in * n_out + n_out].split_at(n_in * n_out);
             for (o, yo) in y.iter_mut().enumerate() {
                 let row = &w[o * n_in..(o + 1) * n_in];
-                let z = b[o] + row.iter().zip(x).map(|(a, b)| a * b).sum::<f32>();
+                let z = b[o] + dot(row, x);
                 *yo = if l + 1 == layers { sigmoid(z) } else { z.max(0.0) };
             }
             p += n_in * n_out + n_out;
@@ -103,9 +103,10 @@ impl Mlp {
                 gb[o] += d;
                 let row_g = &mut gw[o * n_in..(o + 1) * n_in];
                 let row_w = &w[o * n_in..(o + 1) * n_in];
-                for i in 0..n_in {
-                    row_g[i] += d * x[i];
-                    s.delta_next[i] += d * row_w[i];
+                // Zipped slices of one length: no bounds checks, so the loop vectorises.
+                for ((g, &xi), (dn, &wi)) in row_g.iter_mut().zip(x).zip(s.delta_next[..n_in].iter_mut().zip(row_w)) {
+                    *g += d * xi;
+                    *dn += d * wi;
                 }
             }
             // Through the ReLU of the layer below (the input layer has none).
@@ -117,6 +118,23 @@ impl Mlp {
         }
         d_input[..self.sizes[0]].copy_from_slice(&s.delta[..self.sizes[0]]);
     }
+}
+
+/// Dot product with eight independent partial sums: a single running sum is a dependency chain
+/// the compiler may not reorder, eight of them fill the SIMD lanes. This is the colour MLP's
+/// innermost loop, the largest share of a training step.
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let (a_chunks, a_rest) = a.as_chunks::<8>();
+    let (b_chunks, b_rest) = b[..a.len()].as_chunks::<8>();
+    let mut acc = [0.0_f32; 8];
+    for (x, y) in a_chunks.iter().zip(b_chunks) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let rest: f32 = a_rest.iter().zip(b_rest).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[4]) + (acc[1] + acc[5]) + (acc[2] + acc[6]) + (acc[3] + acc[7]) + rest
 }
 
 #[inline]

@@ -120,6 +120,8 @@ impl Worker {
 pub(super) struct Scales {
     pub(super) mask_clamp: f32,
     pub(super) mask_negative: f32,
+    /// Above this opacity a ray outside the mask pulls no harder (see `negative_bce`).
+    pub(super) mask_negative_knee: f32,
     pub(super) colour: f32,
     pub(super) mask: f32,
     pub(super) eikonal: f32,
@@ -301,12 +303,17 @@ pub(super) fn render_samples(
     }
     let c = scales.mask_clamp;
     let o = out.opacity.clamp(c, 1.0 - c);
+    let knee = scales.mask_negative_knee;
     if !job.mask_unknown && plain {
-        w.mask_bce += f64::from(bce(o, target_opacity));
+        let loss = if job.inside_mask { bce(o, target_opacity) } else { negative_bce(o, knee) };
+        w.mask_bce += f64::from(loss);
     }
     let d_opacity = if plain && !job.mask_unknown && out.opacity > c && out.opacity < 1.0 - c {
-        let weight = if job.inside_mask { 1.0 } else { scales.mask_negative };
-        weight * scales.mask * (o - target_opacity) / (o * (1.0 - o))
+        if job.inside_mask {
+            scales.mask * (o - target_opacity) / (o * (1.0 - o))
+        } else {
+            scales.mask_negative * scales.mask / (1.0 - o.min(knee))
+        }
     } else {
         0.0
     };
@@ -362,6 +369,14 @@ const MATCH_CAP_PX: f64 = 40.0;
 pub(super) fn bce(opacity: f32, target: f32) -> f32 {
     let o = opacity.clamp(1e-4, 1.0 - 1e-4);
     -(target * o.ln() + (1.0 - target) * (1.0 - o).ln())
+}
+
+/// The mask BCE of a ray outside the mask (target 0), growing linearly above opacity `knee`: a ray
+/// that is opaque there is either a wrong surface or the object hidden by a hand, and one such ray
+/// should not pull with BCE's unbounded 1 / (1 - o).
+pub(super) fn negative_bce(opacity: f32, knee: f32) -> f32 {
+    let o = opacity.clamp(1e-4, 1.0 - 1e-4);
+    if o <= knee { -(1.0 - o).ln() } else { -(1.0 - knee).ln() + (o - knee) / (1.0 - knee) }
 }
 
 #[cfg(test)]
@@ -421,6 +436,7 @@ pub(super) mod tests {
         let scales = Scales {
             mask_clamp: 1e-4,
             mask_negative: 1.0,
+            mask_negative_knee: 0.6,
             colour: 1.0,
             mask: 1.0,
             eikonal: 1.0,
@@ -503,13 +519,31 @@ pub(super) mod tests {
     #[test]
     fn ray_gradient_matches_finite_differences() {
         for view_dependent in [true, false] {
-            check_ray_gradient(view_dependent);
+            check_ray_gradient(view_dependent, true, 0.0);
+        }
+        // Rays outside the mask: through the object (opacity above the knee, where the BCE turns
+        // linear) and grazing its edge (below the knee).
+        for offset in [0.0, 0.4] {
+            check_ray_gradient(false, false, offset);
         }
     }
 
-    fn check_ray_gradient(view_dependent: bool) {
-        let (mut fields, mut w, job) = setup();
+    /// The negative BCE is continuous at the knee, and its slope there is BCE's.
+    #[test]
+    fn negative_bce_turns_linear_at_the_knee() {
+        let knee = 0.6_f32;
+        let (below, above) = (negative_bce(knee - 1e-4, knee), negative_bce(knee + 1e-4, knee));
+        assert!((above - below).abs() < 1e-3, "{below} vs {above}");
+        let slope = (negative_bce(0.9, knee) - negative_bce(0.8, knee)) / 0.1;
+        assert!((slope - 1.0 / (1.0 - knee)).abs() < 1e-3, "{slope}");
+        assert_eq!(negative_bce(0.3, 1.0), bce(0.3, 0.0));
+    }
+
+    fn check_ray_gradient(view_dependent: bool, inside_mask: bool, offset: f32) {
+        let (mut fields, mut w, mut job) = setup();
         fields.view_dependent = view_dependent;
+        job.inside_mask = inside_mask;
+        job.origin.x += offset;
         let t: Vec<f32> = (0..40).map(|i| 1.8 + 1.4 * i as f32 / 40.0).collect();
         let mut grad = RayGrad::default();
         let base = loss(&fields, &mut w, &job, &t, Some(&mut grad));
@@ -533,7 +567,10 @@ pub(super) mod tests {
                 let a = f64::from(analytic);
                 let tol = 0.03 * a.abs() + 5e-3;
                 let ok = (forward - a).abs() < tol || (backward - a).abs() < tol;
-                assert!(ok, "{which}[{axis}]: differences {forward} / {backward} vs analytic {a}");
+                assert!(
+                    ok,
+                    "{which}[{axis}] (inside mask {inside_mask}, offset {offset}): differences {forward} / {backward} vs analytic {a}"
+                );
             }
         }
     }

@@ -42,6 +42,9 @@ pub struct TrainConfig {
     /// Weight of mask-loss rays outside the mask relative to those inside: below one, since "not the
     /// object" there may also mean "hidden by the hand".
     pub mask_negative_weight: f32,
+    /// Opacity above which a ray outside the mask pulls no harder (1: plain BCE).
+    #[serde(default = "one")]
+    pub mask_negative_knee: f32,
     /// Laplacian smoothness of the SDF grid, on the voxels a step touches.
     pub weight_smooth: f32,
     /// Fraction of the steps over which NeuS's cosine is annealed from half-transparent to true.
@@ -55,10 +58,20 @@ pub struct TrainConfig {
     pub weight_match: f32,
     #[serde(default = "default_match_rays")]
     pub match_rays: usize,
+    /// NeuS sharpness floor at the end of training (0: none). Left alone, the learned sharpness
+    /// settles near 30, where a silhouette blurs over ~5 mm and the down-weighted rays outside the
+    /// mask let the surface drift outwards; the floor rises geometrically from the initial sharpness
+    /// to this value over the first 70 % of the steps.
+    #[serde(default)]
+    pub min_inv_s_end: f32,
 }
 
 fn default_weight_match() -> f32 {
     0.01
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 fn default_match_rays() -> usize {
@@ -66,10 +79,11 @@ fn default_match_rays() -> usize {
 }
 
 impl Default for TrainConfig {
-    /// The fast preset. Measured choices (see the README): the SDF grid starts coarse (32^3) and is
-    /// upsampled, because a fine grid trained from the start gets noisy voxel by voxel; a Laplacian
-    /// pull keeps it smooth; rays outside the mask pull with 0.15 of the weight of rays inside,
-    /// because there "not the object" may mean "hidden by the hand".
+    /// The base the presets (`Preset::config`) and pose-free training build on. Measured choices
+    /// (see the README): the SDF grid starts coarse (32^3) and is upsampled, because a fine grid
+    /// trained from the start gets noisy voxel by voxel; a Laplacian pull keeps it smooth; rays
+    /// outside the mask pull with 0.15 of the weight of rays inside, because there "not the object"
+    /// may mean "hidden by the hand".
     fn default() -> Self {
         Self {
             steps: 1000,
@@ -86,6 +100,7 @@ impl Default for TrainConfig {
             weight_mask: 5.0,
             mask_clamp: 1e-4,
             mask_negative_weight: 0.15,
+            mask_negative_knee: 1.0,
             weight_smooth: 1.0,
             anneal_fraction: 0.2,
             background_rays: 0.1,
@@ -93,6 +108,7 @@ impl Default for TrainConfig {
             seed: 0,
             weight_match: default_weight_match(),
             match_rays: default_match_rays(),
+            min_inv_s_end: 0.0,
         }
     }
 }
@@ -268,6 +284,17 @@ impl Trainer {
         Schedule { warmup_steps: self.config.warmup_steps, total_steps: self.config.steps, alpha: 0.05 }
     }
 
+    /// The variance below which the sharpness floor (`min_inv_s_end`) does not let it fall now.
+    fn variance_floor(&self) -> f32 {
+        let end = self.config.min_inv_s_end;
+        if end <= 0.0 {
+            return f32::NEG_INFINITY;
+        }
+        let start = FieldConfig::INITIAL_VARIANCE;
+        let progress = (self.step as f32 / (0.7 * self.config.steps.max(1) as f32)).min(1.0);
+        start + progress * (end.ln() / 10.0 - start).max(0.0)
+    }
+
     fn occupancy_band(&self) -> f32 {
         (3.0 * self.fields.sdf.cell_size()).max(4.0 / self.fields.inv_s()).min(0.2)
     }
@@ -303,6 +330,7 @@ impl Trainer {
         let scales = Scales {
             mask_clamp: self.config.mask_clamp.clamp(1e-6, 0.45),
             mask_negative: self.config.mask_negative_weight.max(0.0),
+            mask_negative_knee: self.config.mask_negative_knee.clamp(0.0, 1.0),
             colour: 1.0 / inside as f32,
             mask: self.config.weight_mask / n as f32,
             eikonal: self.config.weight_eikonal / (jobs.len() * 2 * self.config.samples_per_ray) as f32,
@@ -551,6 +579,7 @@ impl Trainer {
             Some((origin, s)) => s.factor(self.step.saturating_sub(origin)),
             None => self.schedule().factor(self.step),
         } * self.lr_scale;
+        let variance_floor = self.variance_floor();
         let (first, rest) = self.workers.split_at_mut(1);
         let smooth = self.config.weight_smooth;
         let master = &mut first[0];
@@ -600,7 +629,7 @@ impl Trainer {
             self.adam_mlp.update(&mut self.fields.mlp.params, &master.mlp_grad, c.lr_mlp * f);
             let mut variance = [self.fields.variance];
             self.adam_variance.update(&mut variance, &[master.d_variance], c.lr_variance * f);
-            self.fields.variance = variance[0];
+            self.fields.variance = variance[0].max(variance_floor);
         }
         match &mut self.poses {
             PoseModel::Corrections(p) if self.step >= p.start_step => {
