@@ -56,13 +56,9 @@ impl Preset {
     pub fn config(self) -> TrainConfig {
         let base = TrainConfig { min_inv_s_end: 100.0, mask_negative_knee: 0.5, ..TrainConfig::default() };
         match self {
-            Preset::Fast => TrainConfig {
-                steps: 600,
-                rays_per_step: 768,
-                upsample: vec![(150, 64, 64), (300, 128, 96)],
-                lr_sdf: 5e-3,
-                ..base
-            },
+            // 600 steps x 768 rays were enough on the 640 x 480 scans but left the 480 x 360 demo
+            // inflated (4.1 mm against 2.26 mm at these settings).
+            Preset::Fast => base,
             Preset::Default => TrainConfig { steps: 2000, upsample: vec![(800, 64, 64), (1400, 128, 96)], ..base },
             Preset::Quality => TrainConfig { steps: 4000, upsample: vec![(1600, 64, 64), (2800, 128, 96)], ..base },
         }
