@@ -376,7 +376,7 @@ pub(super) fn bce(opacity: f32, target: f32) -> f32 {
 /// should not pull with BCE's unbounded 1 / (1 - o).
 pub(super) fn negative_bce(opacity: f32, knee: f32) -> f32 {
     let o = opacity.clamp(1e-4, 1.0 - 1e-4);
-    if o <= knee { -(1.0 - o).ln() } else { -(1.0 - knee).ln() + (o - knee) / (1.0 - knee) }
+    if o <= knee { bce(o, 0.0) } else { -(1.0 - knee).ln() + (o - knee) / (1.0 - knee) }
 }
 
 #[cfg(test)]
