@@ -5,6 +5,7 @@
 pub mod cameras;
 pub mod checkpoint;
 pub mod diagnose;
+pub mod register;
 pub mod to_real;
 
 use crate::field::fields::Fields;
@@ -58,6 +59,11 @@ pub struct PoseFreeConfig {
     /// groups took AUC_ATE from 3.48 to 4.27; every 2 lost frames 90-98.
     pub consolidate_every: usize,
     pub consolidate_steps: usize,
+    /// A new frame starts where its matches to trained frames place it on the current surface
+    /// (RANSAC EPnP, `register`) rather than at constant velocity, when enough of them agree.
+    pub register: bool,
+    /// EPnP inlier threshold of that registration, pixels.
+    pub register_threshold_px: f64,
     /// Steps per new group with the fields frozen before joint training: the new frames are first
     /// registered to the current shape, so the shape cannot bend to absorb their misalignment.
     pub track_steps: usize,
@@ -121,6 +127,8 @@ impl Default for PoseFreeConfig {
             consolidate_every: 5,
             consolidate_steps: 60,
             track_steps: 0,
+            register: true,
+            register_threshold_px: 4.0,
             newest_fraction: 0.8,
             pose_lr: 1e-3,
             pose_mlp: PoseMlpConfig::default(),
@@ -186,6 +194,8 @@ impl PoseFreeResult {
 
 const IDENTITY: Normalisation = Normalisation::IDENTITY;
 const MAX_ROLLBACKS: usize = 3;
+/// A shape reset waits for a newest frame with at least this many matches to earlier frames.
+const MIN_RESET_MATCHES: usize = 20;
 /// Progressive training sends a mesh preview every this many groups.
 const PREVIEW_EVERY: usize = 5;
 
@@ -224,7 +234,8 @@ pub fn reconstruct_pose_free_resumable(
     let views: Vec<Matrix3<f64>> = cameras.iter().map(|c| c.map_or_else(Matrix3::identity, |c| c.view)).collect();
     let fallback = cameras.iter().flatten().next().map_or(1.0, |c| c.base_distance);
     let base: Vec<f64> = cameras.iter().map(|c| c.map_or(fallback, |c| c.base_distance)).collect();
-    let pair_rays = if config.match_loss { match_rays(&data, matches, config.match_interval) } else { Vec::new() };
+    let pair_rays =
+        Arc::new(if config.match_loss { match_rays(&data, matches, config.match_interval) } else { Vec::new() });
     let matches_used: usize = pair_rays.iter().map(|p| p.points.len()).sum();
     if config.match_loss && matches_used == 0 {
         progress(Progress::Warning("no matches between the frames: training without the match loss".into()));
@@ -281,7 +292,7 @@ pub fn reconstruct_pose_free_resumable(
         ..
     } = state;
     trainer.use_pose_mlp(poses, (config.camera != CameraModel::Real).then(|| views.clone()));
-    trainer.set_matches(Arc::new(pair_rays));
+    trainer.set_matches(pair_rays.clone());
     trainer.anneal_steps = anneal_steps;
     let mut last = StepStats::default();
     let mut last_save = Instant::now();
@@ -293,6 +304,22 @@ pub fn reconstruct_pose_free_resumable(
             let hint = cameras[f].map(|c| c.centre_offset);
             mlp.add_frame(f, tail, hint.filter(|_| six_dof));
             added.push(f);
+        }
+        if g > 0 && config.register {
+            let focal = data.camera.intrinsics.fx.min(data.camera.intrinsics.fy);
+            for &f in group {
+                let Some(mlp) = trainer.pose_mlp() else { break };
+                let trained = |j: usize| (mlp.added[j] && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
+                let threshold = config.register_threshold_px / focal;
+                let seed = config.seed ^ f as u64;
+                let found =
+                    register::register_frame(&trainer.fields, &pair_rays, f, &views[f], &trained, threshold, seed);
+                if let Some(r) = found.filter(|r| r.pose.translation.z > 0.0)
+                    && let Some(m) = trainer.pose_mlp_mut()
+                {
+                    m.add_frame_at(f, &r.pose, None);
+                }
+            }
         }
         reset_ref.get_or_insert(group[0]);
         let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
@@ -342,7 +369,10 @@ pub fn reconstruct_pose_free_resumable(
         let newest = *group.last().unwrap_or(&group[0]);
         let mlp = trainer.pose_mlp().ok_or(ReconstructError::NoSurface)?;
         let turned = reset_ref.map_or(0.0, |r| mlp.angle_between(r, newest));
-        if config.reset && turned > config.reset_degrees && g + 1 < groups.len() {
+        // Not while the newest frame has too few matches to the frames before it: there the trained
+        // shape is what carries the pose (a textureless side), and a fresh one would let it go.
+        let anchored = !config.match_loss || matches_to_earlier(&pair_rays, newest, &added) >= MIN_RESET_MATCHES;
+        if config.reset && turned > config.reset_degrees && anchored && g + 1 < groups.len() {
             resets.push(newest);
             reset_ref = Some(newest);
             trainer.reset_fields();
@@ -553,6 +583,15 @@ fn fill_missing(poses: &[Option<Isometry3<f64>>]) -> Vec<Isometry3<f64>> {
                 .unwrap_or_else(Isometry3::identity)
         })
         .collect()
+}
+
+/// How many matches frame `f` has with the frames of `added` (other than itself).
+fn matches_to_earlier(pairs: &[PairRays], f: usize, added: &[usize]) -> usize {
+    pairs
+        .iter()
+        .filter(|p| (p.a == f && added.contains(&p.b)) || (p.b == f && added.contains(&p.a)))
+        .map(|p| p.points.len())
+        .sum()
 }
 
 /// The scan's matches as rays between usable frames up to `interval` apart.

@@ -95,7 +95,13 @@ impl MlpPoses {
     /// extrapolate to at constant velocity; `offset` (x / z, y / z of the object centre), when known,
     /// places it off the axis (six DoF).
     pub fn add_frame(&mut self, f: usize, previous: &[usize], offset: Option<[f64; 2]>) {
-        let target = match previous {
+        let target = self.extrapolate(f, previous);
+        self.add_frame_at(f, &target, offset);
+    }
+
+    /// Where frame f would be at constant velocity from `previous` (oldest first).
+    pub fn extrapolate(&self, f: usize, previous: &[usize]) -> Isometry3<f64> {
+        match previous {
             [] => Isometry3::from_parts(Translation3::new(0.0, 0.0, self.base[f]), UnitQuaternion::identity()),
             [last] => {
                 let p = self.pose(*last);
@@ -110,7 +116,13 @@ impl MlpPoses {
                 let d = p1.translation.z * self.base[f] / self.base[*last];
                 Isometry3::from_parts(Translation3::new(p1.translation.x, p1.translation.y, d), turn * p1.rotation)
             }
-        };
+        }
+    }
+
+    /// Adds frame f (or moves it, when already added) so that its pose starts at `target`: the
+    /// anchor takes up the difference from what the network predicts. With four DoF only the
+    /// target's rotation and depth count (the centre stays on the axis).
+    pub fn add_frame_at(&mut self, f: usize, target: &Isometry3<f64>, offset: Option<[f64; 2]>) {
         let o = self.net.forward(f, &mut PoseScratch::default());
         let t = target.translation.vector;
         let offset = offset.unwrap_or([t.x / t.z, t.y / t.z]);
