@@ -234,6 +234,8 @@ pub fn reconstruct_pose_free_resumable(
     let views: Vec<Matrix3<f64>> = cameras.iter().map(|c| c.map_or_else(Matrix3::identity, |c| c.view)).collect();
     let fallback = cameras.iter().flatten().next().map_or(1.0, |c| c.base_distance);
     let base: Vec<f64> = cameras.iter().map(|c| c.map_or(fallback, |c| c.base_distance)).collect();
+    // Pixel thresholds (registration, EPnP) on the normalised image plane.
+    let focal = data.camera.intrinsics.fx.min(data.camera.intrinsics.fy);
     let pair_rays =
         Arc::new(if config.match_loss { match_rays(&data, matches, config.match_interval) } else { Vec::new() });
     let matches_used: usize = pair_rays.iter().map(|p| p.points.len()).sum();
@@ -306,15 +308,14 @@ pub fn reconstruct_pose_free_resumable(
             added.push(f);
         }
         if g > 0 && config.register {
-            let focal = data.camera.intrinsics.fx.min(data.camera.intrinsics.fy);
+            let threshold = config.register_threshold_px / focal;
             for &f in group {
                 let Some(mlp) = trainer.pose_mlp() else { break };
                 let trained = |j: usize| (mlp.added[j] && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
-                let threshold = config.register_threshold_px / focal;
                 let seed = config.seed ^ f as u64;
                 let found =
                     register::register_frame(&trainer.fields, &pair_rays, f, &views[f], &trained, threshold, seed);
-                if let Some(r) = found.filter(|r| r.pose.translation.z > 0.0)
+                if let Some(r) = found
                     && let Some(m) = trainer.pose_mlp_mut()
                 {
                     m.add_frame_at(f, &r.pose, None);
@@ -429,7 +430,6 @@ pub fn reconstruct_pose_free_resumable(
     let mesh = extract_coloured_mesh(&trainer, &IDENTITY)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed);
     let points = mesh.sample_surface(1000, &mut rng);
-    let focal = data.camera.intrinsics.fx.min(data.camera.intrinsics.fy);
     let mut virtual_frames = Vec::new();
     let mut real: Vec<Option<to_real::RealPose>> = vec![None; n];
     for &f in &usable {

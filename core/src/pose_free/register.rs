@@ -28,7 +28,7 @@ pub struct Registered {
 /// Frame `frame`'s pose in its ray camera (ray-direction map `view`) from the matches in `pairs`
 /// with frames for which `trained` gives (pose in its ray camera, its ray-direction map).
 /// `threshold` is the EPnP inlier threshold on the normalised image plane. None when too few
-/// matches reach the surface or agree.
+/// matches reach the surface or agree, or when they put the object behind the camera.
 pub fn register_frame(
     fields: &Fields,
     pairs: &[PairRays],
@@ -66,8 +66,9 @@ pub fn register_frame(
         return None;
     }
     let used: Vec<Correspondence> = inliers.iter().map(|&i| c[i]).collect();
-    let raw = refine_pose(pose, &used, 10);
-    Some(Registered { pose: into_ray_camera(&raw, view), inliers: inliers.len(), points: c.len() })
+    let pose = into_ray_camera(&refine_pose(pose, &used, 10), view);
+    // Behind the camera is no pose to start from (and the anchor takes the log of the depth).
+    (pose.translation.z > 0.0).then_some(Registered { pose, inliers: inliers.len(), points: c.len() })
 }
 
 /// A raw-camera pose seen in a ray camera whose directions are `view` times the raw ones: the

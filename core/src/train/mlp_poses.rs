@@ -100,7 +100,7 @@ impl MlpPoses {
     }
 
     /// Where frame f would be at constant velocity from `previous` (oldest first).
-    pub fn extrapolate(&self, f: usize, previous: &[usize]) -> Isometry3<f64> {
+    fn extrapolate(&self, f: usize, previous: &[usize]) -> Isometry3<f64> {
         match previous {
             [] => Isometry3::from_parts(Translation3::new(0.0, 0.0, self.base[f]), UnitQuaternion::identity()),
             [last] => {
