@@ -57,50 +57,102 @@ fn true_position(
     scan.camera.project(&(poses[fb] * poses[fa].inverse_transform_point(&p_cam)))
 }
 
+/// How many matches a scan's pairs have and how many land within 3 px of the truth, by gap.
+struct Accuracy {
+    /// Per gap (index 0 unused): matches within 3 px, all matches, and the matches of each pair.
+    within: Vec<(usize, usize)>,
+    per_pair: Vec<Vec<usize>>,
+}
+
+impl Accuracy {
+    fn fraction(&self) -> f64 {
+        let (good, total) = self.within.iter().fold((0, 0), |(g, t), (a, b)| (g + a, t + b));
+        good as f64 / total.max(1) as f64
+    }
+
+    fn median(&self, gap: usize) -> usize {
+        let mut v = self.per_pair[gap].clone();
+        v.sort_unstable();
+        v.get(v.len() / 2).copied().unwrap_or(0)
+    }
+
+    fn report(&self) -> String {
+        let gaps = 1..self.per_pair.len();
+        let medians: Vec<String> = gaps.clone().map(|g| self.median(g).to_string()).collect();
+        let within: Vec<String> =
+            gaps.map(|g| format!("{:.1}", 100.0 * self.within[g].0 as f64 / self.within[g].1.max(1) as f64)).collect();
+        format!(
+            "{:.1} % within 3 px; by gap: median matches per pair {}, % within 3 px {}",
+            100.0 * self.fraction(),
+            medians.join(" / "),
+            within.join(" / ")
+        )
+    }
+}
+
+/// Matches a scan with the built-in matcher and checks every match against the ground truth.
+fn measure(scan: &fmov_core::scan::Scan, interval: usize) -> Accuracy {
+    let mut matcher = BuiltinMatcher::new(interval);
+    let config = MatchConfig { interval, ..MatchConfig::default() };
+    let set = match_scan(scan, &mut matcher, &config, &mut |_, _| {}, &AtomicBool::new(false)).expect("matches");
+
+    // Stored and read back as the training will read it.
+    set.write(&scan.root.join(MATCHES_FILE)).expect("write");
+    let read = MatchSet::read(scan).expect("read").expect("present");
+    assert_eq!(read, set);
+
+    let poses = scan.gt_poses().expect("gt").expect("gt poses");
+    let mesh = fmov_core::mesh::TriMesh::load(&scan.gt_mesh_path().expect("gt mesh")).expect("load gt mesh");
+    let buffers: Vec<GBuffer> = poses.iter().map(|p| rasterise(&mesh, p, &scan.camera.intrinsics)).collect();
+    let mut out = Accuracy { within: vec![(0, 0); interval + 1], per_pair: vec![Vec::new(); interval + 1] };
+    for pair in &set.pairs {
+        let gap = pair.b - pair.a;
+        out.per_pair[gap].push(pair.matches.len());
+        for m in &pair.matches {
+            out.within[gap].1 += 1;
+            let truth = true_position(scan, &mesh, &buffers[pair.a], &poses, pair.a, pair.b, m.a);
+            if truth.is_some_and(|t| (t - Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).norm() <= 3.0) {
+                out.within[gap].0 += 1;
+            }
+        }
+    }
+    out
+}
+
 #[test]
 fn matches_are_many_and_land_where_the_ground_truth_puts_them() {
     // A full-length scan (the object turns about 4 degrees a frame), cut to its first frames for speed.
     let options = SynthOptions { frames: 100, seed: 4, occluder: true, moving_camera: true, ..SynthOptions::default() };
     let (_dir, scan) = synthetic_scan("005_tomato_soup_can", &options);
     let scan = first_frames(scan, 20);
-    let mut matcher = BuiltinMatcher::new(5);
-    let config = MatchConfig { interval: 5, ..MatchConfig::default() };
-    let set = match_scan(&scan, &mut matcher, &config, &mut |_, _| {}, &AtomicBool::new(false)).expect("matches");
-
-    // Stored and read back as the training will read it.
-    set.write(&scan.root.join(MATCHES_FILE)).expect("write");
-    let read = MatchSet::read(&scan).expect("read").expect("present");
-    assert_eq!(read, set);
-
-    let poses = scan.gt_poses().expect("gt").expect("gt poses");
-    let mesh = fmov_core::mesh::TriMesh::load(&scan.gt_mesh_path().expect("gt mesh")).expect("load gt mesh");
-    let buffers: Vec<GBuffer> = poses.iter().map(|p| rasterise(&mesh, p, &scan.camera.intrinsics)).collect();
-    let (mut total, mut good) = (0usize, 0usize);
-    let mut per_gap: Vec<Vec<usize>> = vec![Vec::new(); 6];
-    for pair in &set.pairs {
-        per_gap[pair.b - pair.a].push(pair.matches.len());
-        for m in &pair.matches {
-            total += 1;
-            let truth = true_position(&scan, &mesh, &buffers[pair.a], &poses, pair.a, pair.b, m.a);
-            if truth.is_some_and(|t| (t - Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).norm() <= 3.0) {
-                good += 1;
-            }
-        }
-    }
-    let fraction = good as f64 / total.max(1) as f64;
-    let median = |v: &[usize]| {
-        let mut v = v.to_vec();
-        v.sort_unstable();
-        v.get(v.len() / 2).copied().unwrap_or(0)
-    };
-    let medians: Vec<usize> = per_gap.iter().skip(1).map(|v| median(v)).collect();
-    println!("{total} matches, {:.1} % within 3 px; median per pair by gap 1..5: {medians:?}", 100.0 * fraction);
+    let accuracy = measure(&scan, 5);
+    println!("{}", accuracy.report());
+    let fraction = accuracy.fraction();
     assert!(fraction >= 0.95, "only {:.1} % of the matches are within 3 px of the truth", 100.0 * fraction);
-    for gap in 1..=3 {
-        assert!(medians[gap - 1] >= 100, "gap {gap}: median {} matches per pair", medians[gap - 1]);
+    for gap in 1..=5 {
+        assert!(accuracy.median(gap) >= 100, "gap {gap}: median {} matches per pair", accuracy.median(gap));
     }
-    for gap in 4..=5 {
-        assert!(medians[gap - 1] >= 30, "gap {gap}: median {} matches per pair", medians[gap - 1]);
+}
+
+/// The README's table: every shared YCB object, 100 frames, occluder and moving camera.
+/// `cargo test --release -p fmov-core --test matching -- --ignored --nocapture`
+#[test]
+#[ignore = "a benchmark over the shared YCB meshes (minutes); run by hand"]
+fn match_accuracy_on_the_shared_objects() {
+    let shared = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ycb");
+    for object in ["005_tomato_soup_can", "003_cracker_box", "004_sugar_box", "006_mustard_bottle", "011_banana"] {
+        let Ok(mesh) = fmov_core::mesh::TriMesh::load(&shared.join(object).join("mesh.obj")) else {
+            println!("{object}: not found under {}", shared.display());
+            continue;
+        };
+        let dir = tempfile::tempdir().expect("tempdir");
+        let options =
+            SynthOptions { frames: 100, seed: 3, occluder: true, moving_camera: true, ..SynthOptions::default() };
+        fmov_core::synth::synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
+        let scan = fmov_core::scan::Scan::open(dir.path()).expect("open");
+        let start = std::time::Instant::now();
+        let accuracy = measure(&scan, 5);
+        println!("{object}: {:.1} s (with the check), {}", start.elapsed().as_secs_f64(), accuracy.report());
     }
 }
 

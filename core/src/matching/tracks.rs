@@ -9,7 +9,7 @@ use kornia_imgproc::features::gftt_response;
 use kornia_imgproc::optical_flow_pyr_lk::{
     PyrLKParams, build_lk_precomputed, calc_optical_flow_pyr_lk_with_precomputed,
 };
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 
 #[derive(Debug, Clone, Copy)]
 pub struct TrackConfig {
@@ -21,15 +21,27 @@ pub struct TrackConfig {
     pub quality: f32,
     /// A track survives a step only if tracking back lands within this many pixels of where it was.
     pub max_forward_backward_px: f32,
-    /// Tracks are followed at most this many frames: chained steps drift, and the drift along the
-    /// epipolar line is what RANSAC cannot see (measured: 97.6 % of matches within 3 px of the truth
-    /// at 3 frames, 93 % at 5; SIFT covers the longer gaps).
+    /// Tracks are followed at most this many frames; SIFT covers the longer gaps.
     pub max_length: usize,
+    /// From the second step on, a track's position is re-solved by LK straight from the frame it
+    /// started in (seeded with the chained position), so chained steps do not add up their drift
+    /// along the epipolar line, which RANSAC cannot see. A track whose direct solve fails, or lands
+    /// further than this from the chained position, ends (on the can's test scan 0.75 px keeps 10 %
+    /// fewer matches at gap 3 for no gain, 3 px lets the share within 3 px of the truth fall to 94 %).
+    /// A direct backward check as well was tried: fewer matches, no more accurate.
+    pub max_direct_shift_px: f32,
 }
 
 impl Default for TrackConfig {
     fn default() -> Self {
-        Self { max_corners: 600, min_distance: 5, quality: 0.01, max_forward_backward_px: 0.3, max_length: 3 }
+        Self {
+            max_corners: 600,
+            min_distance: 5,
+            quality: 0.01,
+            max_forward_backward_px: 0.3,
+            max_length: 6,
+            max_direct_shift_px: 1.5,
+        }
     }
 }
 
@@ -116,6 +128,8 @@ pub fn track_matches(
     let lk_err = |frame: usize| {
         move |e: kornia_imgproc::optical_flow_pyr_lk::PyrLKError| MatchError::Matcher { frame, reason: e.to_string() }
     };
+    // The images of the frames live tracks started in, for the direct solves.
+    let mut recent: VecDeque<(usize, Image<f32, 1>)> = VecDeque::new();
     let mut next_img = match frames.first() {
         Some(f) => image(f)?,
         None => return Ok(out),
@@ -135,10 +149,12 @@ pub fn track_matches(
             });
         }
         active.retain(|s| t + 1 - s.start <= interval && s.alive.iter().any(|a| *a));
+        recent.retain(|(f, _)| active.iter().any(|s| s.start == *f));
         // All live tracks advance together: one forward and one backward LK solve per step.
         let points: Vec<[f32; 2]> =
             active.iter().flat_map(|s| s.current.iter().zip(&s.alive).filter(|(_, a)| **a).map(|(p, _)| *p)).collect();
         if points.is_empty() {
+            recent.push_back((t, img));
             continue;
         }
         let forward = build_lk_precomputed(&img, &next_img, params.max_level).map_err(lk_err(t))?;
@@ -147,6 +163,8 @@ pub fn track_matches(
         let backward = build_lk_precomputed(&next_img, &img, params.max_level).map_err(lk_err(t + 1))?;
         let back = calc_optical_flow_pyr_lk_with_precomputed(&backward, &ahead.next_pts, None, &params)
             .map_err(lk_err(t + 1))?;
+        drop(backward);
+        recent.push_back((t, img));
         let mut k = 0;
         let next = &frames[t + 1];
         for s in active.iter_mut() {
@@ -156,16 +174,23 @@ pub fn track_matches(
                 }
                 let (p, q, r) = (points[k], ahead.next_pts[k], back.next_pts[k]);
                 let fb = ((r[0] - p[0]).powi(2) + (r[1] - p[1]).powi(2)).sqrt();
-                let ok = ahead.status[k] == 1
-                    && back.status[k] == 1
-                    && fb <= config.max_forward_backward_px
-                    && [(0.0, 0.0), (2.0, 0.0), (-2.0, 0.0), (0.0, 2.0), (0.0, -2.0)]
-                        .iter()
-                        .all(|(dx, dy)| next.in_mask(q[0] + dx, q[1] + dy));
-                s.alive[i] = ok;
+                s.alive[i] = ahead.status[k] == 1 && back.status[k] == 1 && fb <= config.max_forward_backward_px;
                 s.current[i] = q;
                 s.error[i] += fb;
                 k += 1;
+            }
+            if t > s.start {
+                let origin = recent.iter().find(|(f, _)| *f == s.start).map(|(_, im)| im);
+                if let Some(origin) = origin {
+                    refine_direct(s, origin, &next_img, config).map_err(lk_err(t + 1))?;
+                }
+            }
+            for i in 0..s.current.len() {
+                let q = s.current[i];
+                s.alive[i] = s.alive[i]
+                    && [(0.0, 0.0), (2.0, 0.0), (-2.0, 0.0), (0.0, 2.0), (0.0, -2.0)]
+                        .iter()
+                        .all(|(dx, dy)| next.in_mask(q[0] + dx, q[1] + dy));
             }
             let matches: Vec<Match> = (0..s.current.len())
                 .filter(|&i| s.alive[i])
@@ -177,4 +202,30 @@ pub fn track_matches(
         }
     }
     Ok(out)
+}
+
+/// Re-solves the live tracks of `s` by LK from their origin in the frame they started in straight
+/// to `next`, seeded with their chained positions (a short pyramid suffices from that close).
+fn refine_direct(
+    s: &mut Seeded,
+    origin: &Image<f32, 1>,
+    next: &Image<f32, 1>,
+    config: &TrackConfig,
+) -> Result<(), kornia_imgproc::optical_flow_pyr_lk::PyrLKError> {
+    let live: Vec<usize> = (0..s.current.len()).filter(|&i| s.alive[i]).collect();
+    if live.is_empty() {
+        return Ok(());
+    }
+    let params = PyrLKParams { max_level: 1, use_initial_flow: true, ..PyrLKParams::default() };
+    let from: Vec<[f32; 2]> = live.iter().map(|&i| s.origin[i]).collect();
+    let guess: Vec<[f32; 2]> = live.iter().map(|&i| s.current[i]).collect();
+    let direct = build_lk_precomputed(origin, next, params.max_level)?;
+    let solved = calc_optical_flow_pyr_lk_with_precomputed(&direct, &from, Some(&guess), &params)?;
+    for (j, &i) in live.iter().enumerate() {
+        let (q, g) = (solved.next_pts[j], guess[j]);
+        let shift = ((q[0] - g[0]).powi(2) + (q[1] - g[1]).powi(2)).sqrt();
+        s.alive[i] = solved.status[j] == 1 && shift <= config.max_direct_shift_px;
+        s.current[i] = q;
+    }
+    Ok(())
 }
