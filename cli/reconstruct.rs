@@ -123,24 +123,21 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let written =
         crate::outputs::write(&args.out, &args.output, result.mesh.clone(), Some(&bake), result.poses.clone())?;
     let wall_s = start.elapsed().as_secs_f64();
-    let report = serde_json::json!({
-        "preset": format!("{:?}", args.preset).to_lowercase(),
-        "poses": "gt",
-        "settings": config,
-        "threads": rayon::current_num_threads(),
-        "wall_s": wall_s,
-        "phases": result.phases,
-        "final": result.last,
-        "samples_per_second": result.samples_per_second,
-        "skipped_frames": result.skipped_frames,
-        "normalisation": result.normalisation,
-        "mesh": {"vertices": result.mesh.positions.len(), "triangles": result.mesh.triangles.len()},
-        "unit": written.unit,
-        "scale_applied": written.scale,
-        "textured_mesh": written.textured,
-        "texture_warning": written.texture_warning,
-    });
-    std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+    write_report(
+        args,
+        "gt",
+        serde_json::to_value(&config)?,
+        wall_s,
+        &result.mesh,
+        &written,
+        serde_json::json!({
+            "phases": result.phases,
+            "final": result.last,
+            "samples_per_second": result.samples_per_second,
+            "skipped_frames": result.skipped_frames,
+            "normalisation": result.normalisation,
+        }),
+    )?;
     println!(
         "reconstructed {} in {wall_s:.1} s: {} triangles, {:.2} M samples/s; wrote {}",
         args.scan.display(),
@@ -149,6 +146,36 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         args.out.display()
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Writes `OUT/report.json`: what every run reports (preset, settings, threads, wall time, mesh size,
+/// unit and textured mesh) together with the keys of `method`, the mode's own.
+fn write_report(
+    args: &Args,
+    poses: &str,
+    settings: serde_json::Value,
+    wall_s: f64,
+    mesh: &TriMesh,
+    written: &crate::outputs::Written,
+    method: serde_json::Value,
+) -> Result<()> {
+    let mut report = serde_json::json!({
+        "preset": format!("{:?}", args.preset).to_lowercase(),
+        "poses": poses,
+        "settings": settings,
+        "threads": rayon::current_num_threads(),
+        "wall_s": wall_s,
+        "mesh": {"vertices": mesh.positions.len(), "triangles": mesh.triangles.len()},
+        "unit": written.unit,
+        "scale_applied": written.scale,
+        "textured_mesh": written.textured,
+        "texture_warning": written.texture_warning,
+    });
+    if let (Some(all), serde_json::Value::Object(own)) = (report.as_object_mut(), method) {
+        all.extend(own);
+    }
+    let path = args.out.join("report.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", path.display()))
 }
 
 /// `config` (as JSON) with the keys of the JSON file at `path` (any subset of the settings) written
@@ -227,27 +254,24 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
     bar.finish_and_clear();
     let wall_s = start.elapsed().as_secs_f64();
     let lost = result.lost_frames();
-    let report = serde_json::json!({
-        "preset": format!("{:?}", args.preset).to_lowercase(),
-        "poses": "pose-free",
-        "settings": config,
-        "threads": rayon::current_num_threads(),
-        "wall_s": wall_s,
-        "phases": result.phases,
-        "final": result.last,
-        "samples_per_second": result.samples_per_second,
-        "skipped_frames": result.skipped_frames,
-        "resets_after_frames": result.resets,
-        "matches_used": result.matches_used,
-        "lost_frames": lost,
-        "frames": result.frames,
-        "mesh": {"vertices": result.mesh.positions.len(), "triangles": result.mesh.triangles.len()},
-        "unit": written.unit,
-        "scale_applied": written.scale,
-        "textured_mesh": written.textured,
-        "texture_warning": written.texture_warning,
-    });
-    std::fs::write(args.out.join("report.json"), serde_json::to_string_pretty(&report)?)?;
+    write_report(
+        args,
+        "pose-free",
+        serde_json::to_value(&config)?,
+        wall_s,
+        &result.mesh,
+        &written,
+        serde_json::json!({
+            "phases": result.phases,
+            "final": result.last,
+            "samples_per_second": result.samples_per_second,
+            "skipped_frames": result.skipped_frames,
+            "resets_after_frames": result.resets,
+            "matches_used": result.matches_used,
+            "lost_frames": lost,
+            "frames": result.frames,
+        }),
+    )?;
     let phases: Vec<String> = result.phases.iter().map(|p| format!("{} {:.0} s", p.phase, p.wall_s)).collect();
     println!(
         "reconstructed {} without poses in {wall_s:.1} s ({}): {} triangles; wrote {}",

@@ -93,10 +93,18 @@ impl Crop {
 
     /// The 4-DoF virtual pose nearest to a real pose: R_v = nearest rotation to A R, d = (A t).z.
     pub fn real_to_virtual(&self, k: &Intrinsics, pose: &Isometry3<f64>) -> (UnitQuaternion<f64>, f64) {
-        let a = self.shear(k);
-        let r = a * pose.rotation.to_rotation_matrix().matrix();
-        (UnitQuaternion::from(Rotation3::from_matrix(&r)), (a * pose.translation.vector).z)
+        let seen = into_ray_camera(pose, &self.shear(k));
+        (seen.rotation, seen.translation.vector.z)
     }
+}
+
+/// A raw-camera pose seen in a ray camera whose directions are `view` times the raw ones: the
+/// rotation nearest to view * R (view is a rotation for the exact virtual camera, the paper's shear
+/// otherwise, as its real -> virtual conversion does) and the centre moved with the rays.
+pub fn into_ray_camera(raw: &Isometry3<f64>, view: &Matrix3<f64>) -> Isometry3<f64> {
+    let r = view * raw.rotation.to_rotation_matrix().matrix();
+    let rotation = UnitQuaternion::from(Rotation3::from_matrix(&r));
+    Isometry3::from_parts(Translation3::from(view * raw.translation.vector), rotation)
 }
 
 /// The exact variant: the camera turned to look along the ray through the mask centre.

@@ -21,26 +21,12 @@ pub fn scale_aware_icp(
     init: Similarity3<f64>,
     max_iterations: usize,
 ) -> IcpResult {
-    let mut transform = init;
-    let mut rms = f64::INFINITY;
-    let mut iterations = 0;
-    while iterations < max_iterations {
+    iterate(init, max_iterations, |transform| {
         let moved: Vec<Point3<f64>> = source.iter().map(|p| transform.transform_point(p)).collect();
         let closest = target.closest_points(&moved);
-        let new_rms = rms_distance(&moved, &closest);
-        iterations += 1;
-        let Some(next) = umeyama(source, &closest, true).filter(|s| s.scaling().is_finite() && s.scaling() > 0.0)
-        else {
-            break;
-        };
-        let converged = (rms - new_rms).abs() <= 1e-7 * new_rms.max(1e-12);
-        rms = new_rms;
-        if converged {
-            break;
-        }
-        transform = next;
-    }
-    IcpResult { transform, iterations, rms }
+        let rms = rms_distance(&moved, &closest);
+        (source.to_vec(), closest, rms)
+    })
 }
 
 /// ICP with correspondences both ways: predicted points to the true surface and true points to the
@@ -55,21 +41,33 @@ pub fn symmetric_scale_aware_icp(
     init: Similarity3<f64>,
     max_iterations: usize,
 ) -> IcpResult {
-    let mut transform = init;
-    let mut rms = f64::INFINITY;
-    let mut iterations = 0;
-    while iterations < max_iterations {
+    iterate(init, max_iterations, |transform| {
         let moved: Vec<Point3<f64>> = source.iter().map(|p| transform.transform_point(p)).collect();
         let closest = target.closest_points(&moved);
         let pulled: Vec<Point3<f64>> = target_points.iter().map(|p| transform.inverse_transform_point(p)).collect();
         let back = source_index.closest_points(&pulled);
-        let mut src: Vec<Point3<f64>> = source.to_vec();
-        src.extend(back.iter().copied());
-        let mut dst = closest.clone();
-        dst.extend(target_points.iter().copied());
         let moved_back: Vec<Point3<f64>> = back.iter().map(|p| transform.transform_point(p)).collect();
-        let new_rms =
-            (rms_distance(&moved, &closest).powi(2) + rms_distance(&moved_back, target_points).powi(2)).sqrt();
+        let rms = (rms_distance(&moved, &closest).powi(2) + rms_distance(&moved_back, target_points).powi(2)).sqrt();
+        let mut src = source.to_vec();
+        src.extend(back);
+        let mut dst = closest;
+        dst.extend(target_points.iter().copied());
+        (src, dst, rms)
+    })
+}
+
+/// The ICP loop: `pairs` gives, for the current transform, source points, the target points they are
+/// paired with and the current RMS; a similarity is re-fitted to the pairs until the RMS settles.
+fn iterate(
+    init: Similarity3<f64>,
+    max_iterations: usize,
+    pairs: impl Fn(&Similarity3<f64>) -> (Vec<Point3<f64>>, Vec<Point3<f64>>, f64),
+) -> IcpResult {
+    let mut transform = init;
+    let mut rms = f64::INFINITY;
+    let mut iterations = 0;
+    while iterations < max_iterations {
+        let (src, dst, new_rms) = pairs(&transform);
         iterations += 1;
         let Some(next) = umeyama(&src, &dst, true).filter(|s| s.scaling().is_finite() && s.scaling() > 0.0) else {
             break;

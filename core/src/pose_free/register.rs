@@ -7,7 +7,8 @@
 use crate::field::fields::Fields;
 use crate::pnp::{Correspondence, PnpRansacConfig, refine_pose, solve_pnp_ransac};
 use crate::train::trainer::PairRays;
-use nalgebra::{Isometry3, Matrix3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use crate::virtual_camera::into_ray_camera;
+use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector3};
 
 /// Fewer inliers than this and the fallback is kept: too few to tell a pose from a coincidence.
 const MIN_INLIERS: usize = 20;
@@ -71,15 +72,6 @@ pub fn register_frame(
     (pose.translation.z > 0.0).then_some(Registered { pose, inliers: inliers.len(), points: c.len() })
 }
 
-/// A raw-camera pose seen in a ray camera whose directions are `view` times the raw ones: the
-/// rotation nearest to view * R (view is a rotation for the exact virtual camera, the paper's shear
-/// otherwise, as its real -> virtual conversion does) and the centre moved with the rays.
-pub fn into_ray_camera(raw: &Isometry3<f64>, view: &Matrix3<f64>) -> Isometry3<f64> {
-    let r = view * raw.rotation.to_rotation_matrix().matrix();
-    let rotation = UnitQuaternion::from(Rotation3::from_matrix(&r));
-    Isometry3::from_parts(Translation3::from(view * raw.translation.vector), rotation)
-}
-
 /// Where the ray origin + s dir (s > 0, unit dir) first crosses the zero level of the SDF inside the
 /// unit sphere, by a fixed-step march and a linear interpolation of the crossing.
 fn first_surface(fields: &Fields, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Point3<f64>> {
@@ -119,6 +111,7 @@ mod tests {
     use super::*;
     use crate::field::fields::FieldConfig;
     use crate::train::trainer::MatchEnds;
+    use nalgebra::{Translation3, UnitQuaternion};
     use rand::{Rng, SeedableRng};
 
     fn project(pose: &Isometry3<f64>, x: &Point3<f64>) -> Option<Vector3<f64>> {
