@@ -1,6 +1,6 @@
 //! `fmov eval --scan SCAN --result OUT`
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use fmov_core::eval::{EvalOptions, Metrics, evaluate_folder};
 use fmov_core::scan::Scan;
 use std::path::PathBuf;
@@ -24,9 +24,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let options = EvalOptions { samples: args.samples.max(1000), ..EvalOptions::default() };
     let metrics = evaluate_folder(&scan, &args.result, &options)?;
     print_table(&metrics);
-    let path = args.result.join("metrics.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&metrics)?)
-        .with_context(|| format!("writing {}", path.display()))?;
+    let path = metrics.write(&args.result)?;
     println!("wrote {}", path.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -163,12 +163,14 @@ pub fn import(source: PathBuf, out: PathBuf) -> Job {
     })
 }
 
-/// A result folder the studio wrote before (mesh.glb + poses.json), for reopening a project.
+/// A result folder the studio wrote before (mesh.glb + poses.json, and metrics.json when it was
+/// scored), for reopening a project.
 pub fn load_outcome(folder: &std::path::Path, frames: usize) -> Option<Outcome> {
     let mut mesh = TriMesh::load(&folder.join("mesh.glb")).ok()?;
     mesh.unit = fmov_core::scan::read_poses_unit(&folder.join("poses.json")).ok().flatten();
     let poses = fmov_core::scan::read_poses(&folder.join("poses.json")).ok()?;
-    (poses.len() == frames).then(|| Outcome { mesh, poses, folder: folder.to_path_buf(), wall_s: 0.0, metrics: None })
+    let metrics = Metrics::read(folder);
+    (poses.len() == frames).then(|| Outcome { mesh, poses, folder: folder.to_path_buf(), wall_s: 0.0, metrics })
 }
 
 /// Reconstructs `scan` and writes mesh.glb / mesh.ply / poses.json into `folder`.
@@ -180,7 +182,9 @@ pub fn reconstruct(scan: Scan, request: ReconstructionRequest, folder: PathBuf) 
             let metrics = scan.gt_poses_path().and_then(|_| {
                 let _ = tx.send(Event::Phase("scoring against the ground truth".into()));
                 let options = EvalOptions { samples: 20_000, ..EvalOptions::default() };
+                // Kept next to the result, so a reopened project shows them again.
                 evaluate_folder(&scan, &folder, &options)
+                    .and_then(|m| m.write(&folder).map(|_| m))
                     .map_err(|e| {
                         let _ = tx.send(Event::Warning(format!("no metrics: {e}")));
                     })

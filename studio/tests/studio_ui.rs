@@ -168,6 +168,7 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     let metrics = result.metrics.as_ref().expect("the demo has ground truth: metrics are shown");
     assert!(metrics.auc_ate > 9.9, "known poses: {}", metrics.auc_ate);
     assert!(metrics.hd_rmse_mm.is_some());
+    let scored_auc = metrics.auc_ate;
     // The 3D view opens on the result: every frame's camera is drawn.
     assert_eq!(h.state().cameras_in_view(), 60);
     let view = h.get_by_label("3D view").rect();
@@ -212,6 +213,8 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     let reopened = StudioApp::open(scan.clone());
     assert_eq!(reopened.result().map(|r| r.poses.iter().flatten().count()), Some(60));
     assert_eq!(reopened.cameras_in_view(), 60);
+    let again = reopened.result().and_then(|r| r.metrics.as_ref()).expect("the reopened result keeps its metrics");
+    assert_eq!(again.auc_ate, scored_auc);
 }
 
 #[test]

@@ -16,7 +16,7 @@ use crate::mesh::{MeshError, TriMesh};
 use crate::scan::{Scan, ScanError, read_poses};
 use nalgebra::{Isometry3, Point3, Similarity3, Translation3, UnitQuaternion};
 use rand::SeedableRng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -32,7 +32,12 @@ pub enum EvalError {
     Scan(#[from] ScanError),
     #[error(transparent)]
     Mesh(#[from] MeshError),
+    #[error("{}: cannot write the metrics ({reason}); check that the folder exists and is writable", path.display())]
+    Write { path: PathBuf, reason: String },
 }
+
+/// The file in a result folder that holds its `Metrics`.
+pub const METRICS_FILE: &str = "metrics.json";
 
 /// How the surface is sampled.
 #[derive(Debug, Clone, Copy)]
@@ -68,7 +73,7 @@ pub struct MeshMetrics {
 }
 
 /// Everything `fmov eval` reports; `metrics.json` holds it (absent figures are `null`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Metrics {
     pub hd_rmse_mm: Option<f64>,
     pub hd_pred_to_gt_mm: Option<f64>,
@@ -85,6 +90,23 @@ pub struct Metrics {
     pub per_frame_ate_cm: Vec<Option<f64>>,
     /// Things the reader should know (no mesh, alignment fell back, ...).
     pub notes: Vec<String>,
+}
+
+impl Metrics {
+    /// Writes `folder/metrics.json`; returns its path.
+    pub fn write(&self, folder: &Path) -> Result<PathBuf, EvalError> {
+        let path = folder.join(METRICS_FILE);
+        let err = |reason: String| EvalError::Write { path: path.clone(), reason };
+        let text = serde_json::to_string_pretty(self).map_err(|e| err(e.to_string()))?;
+        std::fs::write(&path, text).map_err(|e| err(e.to_string()))?;
+        Ok(path)
+    }
+
+    /// The metrics a result folder was scored with, if it has been (and the file is readable).
+    pub fn read(folder: &Path) -> Option<Self> {
+        let text = std::fs::read_to_string(folder.join(METRICS_FILE)).ok()?;
+        serde_json::from_str(&text).ok()
+    }
 }
 
 /// Scores predicted poses (and mesh) against ground truth.
