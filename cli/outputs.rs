@@ -125,6 +125,7 @@ pub fn write(
     };
     let bake_s = t0.elapsed().as_secs_f64();
     let scale = args.scale.apply(&mut mesh, &mut textured.iter_mut().collect::<Vec<_>>(), &mut poses)?;
+    fmov_core::eval::Metrics::discard(out)?;
     for name in ["mesh.ply", "mesh.obj", "mesh.glb"] {
         mesh.save(&out.join(name))?;
     }

@@ -254,6 +254,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
     bar.finish_and_clear();
     let wall_s = start.elapsed().as_secs_f64();
     let lost = result.lost_frames();
+    let held = result.held_frames();
     write_report(
         args,
         "pose-free",
@@ -269,6 +270,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
             "resets_after_frames": result.resets,
             "matches_used": result.matches_used,
             "lost_frames": lost,
+            "held_frames": held,
             "frames": result.frames,
         }),
     )?;
@@ -280,6 +282,14 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
         result.mesh.triangles.len(),
         args.out.display()
     );
+    if !held.is_empty() {
+        eprintln!(
+            "{} frames had fewer than {} matches to the frames before them; their poses were carried on at constant velocity: {}",
+            held.len(),
+            fmov_core::pose_free::MIN_MATCHES,
+            ranges(&held)
+        );
+    }
     let estimated = result.frames.iter().filter(|f| f.silhouette_iou.is_some()).count().max(1);
     if !lost.is_empty() {
         eprintln!(

@@ -289,6 +289,7 @@ fn run_reconstruction(
             (r.mesh, r.poses)
         }
     };
+    Metrics::discard(folder)?;
     mesh.save(&folder.join("mesh.glb"))?;
     mesh.save(&folder.join("mesh.ply"))?;
     write_poses_in(&folder.join("poses.json"), &poses, mesh.unit)?;

@@ -102,6 +102,18 @@ impl Metrics {
         Ok(path)
     }
 
+    /// Removes `folder/metrics.json`, if there is one: a new result is about to replace the one it
+    /// scored, and stale metrics must not be shown for it.
+    pub fn discard(folder: &Path) -> Result<(), EvalError> {
+        let path = folder.join(METRICS_FILE);
+        match std::fs::remove_file(&path) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                Err(EvalError::Write { path, reason: format!("cannot remove the old metrics: {e}") })
+            }
+            _ => Ok(()),
+        }
+    }
+
     /// The metrics a result folder was scored with, if it has been (and the file is readable).
     pub fn read(folder: &Path) -> Option<Self> {
         let text = std::fs::read_to_string(folder.join(METRICS_FILE)).ok()?;
@@ -242,4 +254,23 @@ pub fn evaluate_folder(scan: &Scan, result: &Path, options: &EvalOptions) -> Res
     }
     let pred_mesh = result_mesh_path(result).map(|p| TriMesh::load(&p)).transpose()?;
     Ok(evaluate(&gt_poses, gt_mesh.as_ref(), &pred_poses, pred_mesh.as_ref(), options))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_are_kept_read_back_and_discarded() -> Result<(), EvalError> {
+        let dir = tempfile::tempdir().map_err(|e| EvalError::Write { path: PathBuf::new(), reason: e.to_string() })?;
+        let gt = vec![Isometry3::identity(); 3];
+        let metrics = evaluate(&gt, None, &[Some(gt[0]), Some(gt[1]), None], None, &EvalOptions::default());
+        metrics.write(dir.path())?;
+        let back = Metrics::read(dir.path()).ok_or(EvalError::Write { path: PathBuf::new(), reason: "gone".into() })?;
+        assert_eq!((back.frames_total, back.frames_estimated), (3, 2));
+        Metrics::discard(dir.path())?;
+        assert!(Metrics::read(dir.path()).is_none());
+        // Nothing to discard is not an error.
+        Metrics::discard(dir.path())
+    }
 }

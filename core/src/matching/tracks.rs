@@ -7,7 +7,7 @@ use super::{Match, MatchError, MatchFrame};
 use kornia_image::{Image, ImageSize};
 use kornia_imgproc::features::gftt_response;
 use kornia_imgproc::optical_flow_pyr_lk::{
-    PyrLKParams, build_lk_precomputed, calc_optical_flow_pyr_lk_with_precomputed,
+    PyrLKError, PyrLKParams, build_lk_precomputed, calc_optical_flow_pyr_lk_with_precomputed,
 };
 use std::collections::{HashMap, VecDeque};
 
@@ -125,9 +125,7 @@ pub fn track_matches(
     let interval = interval.min(config.max_length);
     let mut out = HashMap::new();
     let mut active: Vec<Seeded> = Vec::new();
-    let lk_err = |frame: usize| {
-        move |e: kornia_imgproc::optical_flow_pyr_lk::PyrLKError| MatchError::Matcher { frame, reason: e.to_string() }
-    };
+    let lk_err = |frame: usize| move |e: PyrLKError| MatchError::Matcher { frame, reason: e.to_string() };
     // The images of the frames live tracks started in, for the direct solves.
     let mut recent: VecDeque<(usize, Image<f32, 1>)> = VecDeque::new();
     let mut next_img = match frames.first() {
@@ -211,7 +209,7 @@ fn refine_direct(
     origin: &Image<f32, 1>,
     next: &Image<f32, 1>,
     config: &TrackConfig,
-) -> Result<(), kornia_imgproc::optical_flow_pyr_lk::PyrLKError> {
+) -> Result<(), PyrLKError> {
     let live: Vec<usize> = (0..s.current.len()).filter(|&i| s.alive[i]).collect();
     if live.is_empty() {
         return Ok(());

@@ -161,6 +161,8 @@ pub struct FrameReport {
     pub silhouette_iou: Option<f64>,
     pub pnp_inliers: Option<f64>,
     pub lost: bool,
+    /// Progressive training held its pose at constant velocity (few matches to the frames before).
+    pub held: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -186,6 +188,11 @@ impl PoseFreeResult {
         self.frames.iter().filter(|f| f.lost).map(|f| f.frame).collect()
     }
 
+    /// The frames whose poses progressive training held at constant velocity (few matches).
+    pub fn held_frames(&self) -> Vec<usize> {
+        self.frames.iter().filter(|f| f.held).map(|f| f.frame).collect()
+    }
+
     /// The poses of the frames that kept track (None for lost ones): what may paint a texture.
     pub fn trusted_poses(&self) -> Vec<Option<Isometry3<f64>>> {
         self.poses.iter().enumerate().map(|(f, p)| p.filter(|_| !self.frames.get(f).is_some_and(|r| r.lost))).collect()
@@ -194,8 +201,11 @@ impl PoseFreeResult {
 
 const IDENTITY: Normalisation = Normalisation::IDENTITY;
 const MAX_ROLLBACKS: usize = 3;
-/// A shape reset waits for a newest frame with at least this many matches to earlier frames.
-const MIN_RESET_MATCHES: usize = 20;
+/// A frame with fewer matches than this to the frames trained before it has "few matches": its pose
+/// is held while its group trains, and a shape reset waits for a newest frame with more.
+pub const MIN_MATCHES: usize = 20;
+/// How many of the last frames trained set a new frame's constant velocity and the typical step.
+const RECENT_FRAMES: usize = 6;
 /// Progressive training sends a mesh preview every this many groups.
 const PREVIEW_EVERY: usize = 5;
 
@@ -299,14 +309,10 @@ pub fn reconstruct_pose_free_resumable(
     let mut last = StepStats::default();
     let mut last_save = Instant::now();
     let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
+    let held_groups = hold_poses(&groups, &pair_rays);
     for (g, group) in groups.iter().enumerate().skip(next_group) {
-        let mlp = trainer.pose_mlp_mut().ok_or(ReconstructError::NoSurface)?;
-        for &f in group {
-            let tail = &added[added.len().saturating_sub(2)..];
-            let hint = cameras[f].map(|c| c.centre_offset);
-            mlp.add_frame(f, tail, hint.filter(|_| six_dof));
-            added.push(f);
-        }
+        let hold = held_groups[g];
+        add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
         if g > 0 && config.register {
             let threshold = config.register_threshold_px / focal;
             for &f in group {
@@ -324,24 +330,15 @@ pub fn reconstruct_pose_free_resumable(
         }
         reset_ref.get_or_insert(group[0]);
         let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
-        let earlier: Vec<usize> = added[..added.len() - group.len()].to_vec();
-        let pool = RayPool { newest: group.clone(), earlier, newest_fraction: config.newest_fraction };
-        if g > 0 && config.track_steps > 0 {
-            trainer.freeze_fields = true;
-            let only_new = RayPool { newest: group.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
-            let tracked = run_block(&mut trainer, only_new, config.track_steps, cancel, &mut |s| {
-                samples += s.samples;
-                progress(Progress::Step(*s));
-            });
-            trainer.freeze_fields = false;
-            tracked.map_err(|e| e.at_frame(group[0]))?;
+        let block = GroupBlock { group, added: &added, steps, track: g > 0 && !hold };
+        if let Some(m) = trainer.pose_mlp_mut() {
+            m.frozen = hold;
         }
-        run_block(&mut trainer, pool, steps, cancel, &mut |s| {
-            samples += s.samples;
-            last = *s;
-            progress(Progress::Step(*s));
-        })
-        .map_err(|e| e.at_frame(group[0]))?;
+        let trained = train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress);
+        if let Some(m) = trainer.pose_mlp_mut() {
+            m.frozen = false;
+        }
+        trained?;
         if let Some(mlp) = trainer.pose_mlp() {
             let mut virtual_poses = vec![None; n];
             for &f in &added {
@@ -372,7 +369,7 @@ pub fn reconstruct_pose_free_resumable(
         let turned = reset_ref.map_or(0.0, |r| mlp.angle_between(r, newest));
         // Not while the newest frame has too few matches to the frames before it: there the trained
         // shape is what carries the pose (a textureless side), and a fresh one would let it go.
-        let anchored = !config.match_loss || matches_to_earlier(&pair_rays, newest, &added) >= MIN_RESET_MATCHES;
+        let anchored = !config.match_loss || matches_to_earlier(&pair_rays, newest, &added) >= MIN_MATCHES;
         if config.reset && turned > config.reset_degrees && anchored && g + 1 < groups.len() {
             resets.push(newest);
             reset_ref = Some(newest);
@@ -492,7 +489,8 @@ pub fn reconstruct_pose_free_resumable(
             let iou = poses[f].map(|p| diagnose::silhouette_iou(&check_points, &p, &data.camera, &data.frames[f].mask));
             let inliers = real[f].map(|r| r.inlier_fraction);
             let lost = data.frames[f].mask_area > 0 && iou.is_none_or(|v| v < config.lost_iou);
-            FrameReport { frame: f, silhouette_iou: iou, pnp_inliers: inliers, lost }
+            let held = groups.iter().zip(&held_groups).any(|(group, &h)| h && group.contains(&f));
+            FrameReport { frame: f, silhouette_iou: iou, pnp_inliers: inliers, lost, held }
         })
         .collect();
     phases.push(PhaseTime { phase: "meshing", wall_s: t4.elapsed().as_secs_f64() });
@@ -529,6 +527,88 @@ impl BlockError {
             BlockError::Diverged(step) => ReconstructError::DivergedAt { step, frame },
         }
     }
+}
+
+/// Which groups keep their poses where constant velocity puts them while they train (the shape
+/// learns them, the poses stay): those with a frame that has few matches to the frames trained
+/// before, once there are three of those to set the velocity. On a textureless stretch the colour
+/// alone lets the turn creep up and drags the earlier frames along (the mustard's base: 4 degrees a
+/// frame became 7.5 over nine frames). Without matches at all, nothing is held.
+fn hold_poses(groups: &[Vec<usize>], pairs: &[PairRays]) -> Vec<bool> {
+    let mut added = Vec::new();
+    groups
+        .iter()
+        .enumerate()
+        .map(|(g, group)| {
+            let hold = g > 0
+                && added.len() >= 3
+                && !pairs.is_empty()
+                && group.iter().any(|&f| matches_to_earlier(pairs, f, &added) < MIN_MATCHES);
+            added.extend(group);
+            hold
+        })
+        .collect()
+}
+
+/// One group's training: which frames, after which, for how many steps, and whether the new frames'
+/// poses first track the fixed shape alone.
+struct GroupBlock<'a> {
+    group: &'a [usize],
+    /// All frames added so far, the group's last.
+    added: &'a [usize],
+    steps: usize,
+    track: bool,
+}
+
+/// Adds the group's frames to the Pose MLP at constant velocity from the last frames trained.
+fn add_group(
+    trainer: &mut Trainer,
+    group: &[usize],
+    added: &mut Vec<usize>,
+    cameras: &[Option<RayCamera>],
+    six_dof: bool,
+) -> Result<(), ReconstructError> {
+    let mlp = trainer.pose_mlp_mut().ok_or(ReconstructError::NoSurface)?;
+    for &f in group {
+        let tail = &added[added.len().saturating_sub(RECENT_FRAMES)..];
+        let hint = cameras[f].map(|c| c.centre_offset);
+        mlp.add_frame(f, tail, hint.filter(|_| six_dof));
+        added.push(f);
+    }
+    Ok(())
+}
+
+/// Trains one group: `newest_fraction` of the rays from it and the rest from the frames before,
+/// after `track_steps` with the shape fixed when `block.track`.
+fn train_group(
+    trainer: &mut Trainer,
+    config: &PoseFreeConfig,
+    block: &GroupBlock,
+    cancel: &AtomicBool,
+    samples: &mut usize,
+    last: &mut StepStats,
+    progress: &mut dyn FnMut(Progress),
+) -> Result<(), ReconstructError> {
+    let group = block.group.to_vec();
+    let frame = group[0];
+    if block.track && config.track_steps > 0 {
+        trainer.freeze_fields = true;
+        let only_new = RayPool { newest: group.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
+        let tracked = run_block(trainer, only_new, config.track_steps, cancel, &mut |s| {
+            *samples += s.samples;
+            progress(Progress::Step(*s));
+        });
+        trainer.freeze_fields = false;
+        tracked.map_err(|e| e.at_frame(frame))?;
+    }
+    let earlier = block.added[..block.added.len() - group.len()].to_vec();
+    let pool = RayPool { newest: group, earlier, newest_fraction: config.newest_fraction };
+    run_block(trainer, pool, block.steps, cancel, &mut |s| {
+        *samples += s.samples;
+        *last = *s;
+        progress(Progress::Step(*s));
+    })
+    .map_err(|e| e.at_frame(frame))
 }
 
 /// `steps` steps on `pool` with a fresh warm-up + cosine schedule; a non-finite step rolls the
@@ -628,4 +708,30 @@ fn match_rays(data: &TrainData, matches: Option<&MatchSet>, interval: usize) -> 
 fn rows(p: &Isometry3<f64>) -> [[f64; 4]; 4] {
     let m = p.to_homogeneous();
     std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pair(a: usize, b: usize, count: usize) -> PairRays {
+        use nalgebra::Vector3;
+        let end = MatchEnds { dir_a: Vector3::z(), dir_b: Vector3::z(), norm_a: [0.0; 2], norm_b: [0.0; 2] };
+        PairRays { a, b, points: vec![end; count] }
+    }
+
+    #[test]
+    fn only_groups_with_few_matches_hold_their_poses_once_the_motion_is_known() {
+        let groups: Vec<Vec<usize>> = (0..8).map(|f| vec![f]).collect();
+        // Frames 1-7 match their predecessor well, except frame 2 (too early to hold: two frames
+        // trained before it) and frame 5 (few matches, and only to a frame two back).
+        let pairs: Vec<PairRays> = [(0, 1, 50), (1, 2, 5), (2, 3, 50), (3, 4, 50), (3, 5, 10), (5, 6, 50), (6, 7, 50)]
+            .iter()
+            .map(|&(a, b, n)| pair(a, b, n))
+            .collect();
+        let held = hold_poses(&groups, &pairs);
+        assert_eq!(held, [false, false, false, false, false, true, false, false]);
+        // Without matches at all (the match loss off) nothing is held.
+        assert!(hold_poses(&groups, &[]).iter().all(|h| !h));
+    }
 }

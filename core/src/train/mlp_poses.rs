@@ -3,8 +3,8 @@
 //!
 //! A frame's pose is R = exp(r) A, t = d (x + x_a, y + y_a, 1) with d = base exp(l_a) * distance,
 //! where (r, distance, x, y) are the network's outputs and (A, l_a, x_a, y_a) an anchor fixed when the
-//! frame joins training. The anchor makes a new frame start where its two predecessors say (constant
-//! velocity), whatever the network extrapolates, and keeps the network's rotation outputs small (a
+//! frame joins training. The anchor makes a new frame start where its predecessors say (constant
+//! velocity, capped at a multiple of their median step), whatever the network extrapolates, and keeps the network's rotation outputs small (a
 //! hand-held object turns through more than 360 degrees; an absolute axis-angle would wrap).
 //! With four DoF the offset (x, y) is zero: the object centre sits on the optical axis.
 
@@ -49,6 +49,9 @@ pub fn left_jacobian(r: &Vector3<f64>) -> Matrix3<f64> {
     let (s, c) = theta.sin_cos();
     Matrix3::identity() + (1.0 - c) / (theta * theta) * k + (theta - s) / (theta * theta * theta) * k * k
 }
+
+/// How much faster than its recent median step a new frame may be extrapolated to turn.
+const MAX_SPEEDUP: f64 = 1.5;
 
 fn vec3(a: [f32; 3]) -> Vector3<f64> {
     Vector3::new(f64::from(a[0]), f64::from(a[1]), f64::from(a[2]))
@@ -99,7 +102,9 @@ impl MlpPoses {
         self.add_frame_at(f, &target, offset);
     }
 
-    /// Where frame f would be at constant velocity from `previous` (oldest first).
+    /// Where frame f would be at constant velocity from `previous` (oldest first): the last step's
+    /// turn, but no faster than `MAX_SPEEDUP` times the median step over `previous`, so that one bad
+    /// step (a frame that slipped where it had no matches) is not carried on.
     fn extrapolate(&self, f: usize, previous: &[usize]) -> Isometry3<f64> {
         match previous {
             [] => Isometry3::from_parts(Translation3::new(0.0, 0.0, self.base[f]), UnitQuaternion::identity()),
@@ -111,12 +116,27 @@ impl MlpPoses {
             [.., before, last] => {
                 let (p1, p0) = (self.pose(*last), self.pose(*before));
                 let steps = (f as f64 - *last as f64) / (*last as f64 - *before as f64).max(1.0);
-                let velocity = p1.rotation * p0.rotation.inverse();
-                let turn = UnitQuaternion::from_scaled_axis(velocity.scaled_axis() * steps.clamp(0.0, 4.0));
+                let velocity = (p1.rotation * p0.rotation.inverse()).scaled_axis();
+                let cap = MAX_SPEEDUP * self.median_step(previous) * (*last as f64 - *before as f64).max(1.0);
+                let velocity = if velocity.norm() > cap { velocity * (cap / velocity.norm()) } else { velocity };
+                let turn = UnitQuaternion::from_scaled_axis(velocity * steps.clamp(0.0, 4.0));
                 let d = p1.translation.z * self.base[f] / self.base[*last];
                 Isometry3::from_parts(Translation3::new(p1.translation.x, p1.translation.y, d), turn * p1.rotation)
             }
         }
+    }
+
+    /// Median rotation (radians) per frame index between consecutive frames of `frames`.
+    pub fn median_step(&self, frames: &[usize]) -> f64 {
+        let mut steps: Vec<f64> = frames
+            .windows(2)
+            .map(|w| {
+                let angle = (self.pose(w[0]).rotation.inverse() * self.pose(w[1]).rotation).angle();
+                angle / (w[1] as f64 - w[0] as f64).abs().max(1.0)
+            })
+            .collect();
+        steps.sort_by(f64::total_cmp);
+        steps.get(steps.len() / 2).copied().unwrap_or(0.0)
     }
 
     /// Adds frame f (or moves it, when already added) so that its pose starts at `target`: the
@@ -254,5 +274,22 @@ mod tests {
         assert!((poses.angle_between(1, 2) - 5.0).abs() < 1e-6);
         assert!((poses.angle_between(0, 2) - 10.0).abs() < 1e-6);
         assert!((poses.pose(2).translation.z - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn one_fast_step_is_not_carried_on() {
+        let mut poses = MlpPoses::new(PoseMlpConfig::default(), vec![2.0; 6], 1e-3, 1);
+        poses.add_frame(0, &[], None);
+        // Steps of 4, 4, 4 degrees about y, then one of 30.
+        for (f, step) in [(1, 4.0), (2, 4.0), (3, 4.0), (4, 30.0f64)] {
+            let turn = UnitQuaternion::from_euler_angles(0.0, step.to_radians(), 0.0);
+            let before = poses.pose(f - 1);
+            poses.add_frame_at(f, &Isometry3::from_parts(before.translation, turn * before.rotation), None);
+        }
+        assert!((poses.angle_between(3, 4) - 30.0).abs() < 1e-6);
+        poses.add_frame(5, &[0, 1, 2, 3, 4], None);
+        // The median step is 4 degrees: at most 1.5 times that, in the last step's direction.
+        assert!((poses.angle_between(4, 5) - 6.0).abs() < 1e-6, "{}", poses.angle_between(4, 5));
+        assert!((poses.angle_between(3, 5) - 36.0).abs() < 1e-6);
     }
 }
