@@ -204,7 +204,7 @@ const MAX_ROLLBACKS: usize = 3;
 /// A frame with fewer matches than this to the frames trained before it has "few matches": its pose
 /// is held while its group trains, and a shape reset waits for a newest frame with more.
 pub const MIN_MATCHES: usize = 20;
-/// How many of the last frames trained set a new frame's constant velocity and the typical step.
+/// How many of the last frames trained set a new frame's constant velocity (and its cap).
 const RECENT_FRAMES: usize = 6;
 /// Progressive training sends a mesh preview every this many groups.
 const PREVIEW_EVERY: usize = 5;
@@ -311,7 +311,6 @@ pub fn reconstruct_pose_free_resumable(
     let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
     let held_groups = hold_poses(&groups, &pair_rays);
     for (g, group) in groups.iter().enumerate().skip(next_group) {
-        let hold = held_groups[g];
         add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
         if g > 0 && config.register {
             let threshold = config.register_threshold_px / focal;
@@ -330,15 +329,8 @@ pub fn reconstruct_pose_free_resumable(
         }
         reset_ref.get_or_insert(group[0]);
         let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
-        let block = GroupBlock { group, added: &added, steps, track: g > 0 && !hold };
-        if let Some(m) = trainer.pose_mlp_mut() {
-            m.frozen = hold;
-        }
-        let trained = train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress);
-        if let Some(m) = trainer.pose_mlp_mut() {
-            m.frozen = false;
-        }
-        trained?;
+        let block = GroupBlock { group, added: &added, steps, track: g > 0, hold: held_groups[g] };
+        train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
         if let Some(mlp) = trainer.pose_mlp() {
             let mut virtual_poses = vec![None; n];
             for &f in &added {
@@ -484,13 +476,16 @@ pub fn reconstruct_pose_free_resumable(
     mesh.unit = Some(LengthUnit::Arbitrary); // monocular: the scale is unknown
 
     let check_points = mesh.sample_surface(8000, &mut rng);
+    let mut held_frames = vec![false; n];
+    for (group, _) in groups.iter().zip(&held_groups).filter(|(_, h)| **h) {
+        group.iter().for_each(|&f| held_frames[f] = true);
+    }
     let frames: Vec<FrameReport> = (0..n)
         .map(|f| {
             let iou = poses[f].map(|p| diagnose::silhouette_iou(&check_points, &p, &data.camera, &data.frames[f].mask));
             let inliers = real[f].map(|r| r.inlier_fraction);
             let lost = data.frames[f].mask_area > 0 && iou.is_none_or(|v| v < config.lost_iou);
-            let held = groups.iter().zip(&held_groups).any(|(group, &h)| h && group.contains(&f));
-            FrameReport { frame: f, silhouette_iou: iou, pnp_inliers: inliers, lost, held }
+            FrameReport { frame: f, silhouette_iou: iou, pnp_inliers: inliers, lost, held: held_frames[f] }
         })
         .collect();
     phases.push(PhaseTime { phase: "meshing", wall_s: t4.elapsed().as_secs_f64() });
@@ -550,14 +545,15 @@ fn hold_poses(groups: &[Vec<usize>], pairs: &[PairRays]) -> Vec<bool> {
         .collect()
 }
 
-/// One group's training: which frames, after which, for how many steps, and whether the new frames'
-/// poses first track the fixed shape alone.
+/// One group's training: which frames, after which, for how many steps, whether the new frames'
+/// poses first track the fixed shape alone, and whether the poses are held (see [`hold_poses`]).
 struct GroupBlock<'a> {
     group: &'a [usize],
     /// All frames added so far, the group's last.
     added: &'a [usize],
     steps: usize,
     track: bool,
+    hold: bool,
 }
 
 /// Adds the group's frames to the Pose MLP at constant velocity from the last frames trained.
@@ -579,7 +575,8 @@ fn add_group(
 }
 
 /// Trains one group: `newest_fraction` of the rays from it and the rest from the frames before,
-/// after `track_steps` with the shape fixed when `block.track`.
+/// after `track_steps` with the shape fixed when `block.track`; with `block.hold` the Pose MLP does
+/// not move (and there is nothing to track).
 fn train_group(
     trainer: &mut Trainer,
     config: &PoseFreeConfig,
@@ -589,9 +586,14 @@ fn train_group(
     last: &mut StepStats,
     progress: &mut dyn FnMut(Progress),
 ) -> Result<(), ReconstructError> {
+    // Held: the Pose MLP takes no steps in this group (an error ends the run, so only the way out
+    // that goes on needs to let it go again).
+    if let Some(m) = trainer.pose_mlp_mut() {
+        m.frozen = block.hold;
+    }
     let group = block.group.to_vec();
     let frame = group[0];
-    if block.track && config.track_steps > 0 {
+    if block.track && !block.hold && config.track_steps > 0 {
         trainer.freeze_fields = true;
         let only_new = RayPool { newest: group.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
         let tracked = run_block(trainer, only_new, config.track_steps, cancel, &mut |s| {
@@ -608,7 +610,11 @@ fn train_group(
         *last = *s;
         progress(Progress::Step(*s));
     })
-    .map_err(|e| e.at_frame(frame))
+    .map_err(|e| e.at_frame(frame))?;
+    if let Some(m) = trainer.pose_mlp_mut() {
+        m.frozen = false;
+    }
+    Ok(())
 }
 
 /// `steps` steps on `pool` with a fresh warm-up + cosine schedule; a non-finite step rolls the

@@ -4,8 +4,9 @@
 //! A frame's pose is R = exp(r) A, t = d (x + x_a, y + y_a, 1) with d = base exp(l_a) * distance,
 //! where (r, distance, x, y) are the network's outputs and (A, l_a, x_a, y_a) an anchor fixed when the
 //! frame joins training. The anchor makes a new frame start where its predecessors say (constant
-//! velocity, capped at a multiple of their median step), whatever the network extrapolates, and keeps the network's rotation outputs small (a
-//! hand-held object turns through more than 360 degrees; an absolute axis-angle would wrap).
+//! velocity, capped at a multiple of their median step), whatever the network extrapolates, and
+//! keeps the network's rotation outputs small (a hand-held object turns through more than 360
+//! degrees; an absolute axis-angle would wrap).
 //! With four DoF the offset (x, y) is zero: the object centre sits on the optical axis.
 
 use super::adam::Adam;
@@ -127,13 +128,12 @@ impl MlpPoses {
     }
 
     /// Median rotation (radians) per frame index between consecutive frames of `frames`.
-    pub fn median_step(&self, frames: &[usize]) -> f64 {
+    fn median_step(&self, frames: &[usize]) -> f64 {
+        let rotations: Vec<UnitQuaternion<f64>> = frames.iter().map(|&f| self.pose(f).rotation).collect();
         let mut steps: Vec<f64> = frames
             .windows(2)
-            .map(|w| {
-                let angle = (self.pose(w[0]).rotation.inverse() * self.pose(w[1]).rotation).angle();
-                angle / (w[1] as f64 - w[0] as f64).abs().max(1.0)
-            })
+            .zip(rotations.windows(2))
+            .map(|(f, r)| r[0].angle_to(&r[1]) / (f[1] as f64 - f[0] as f64).abs().max(1.0))
             .collect();
         steps.sort_by(f64::total_cmp);
         steps.get(steps.len() / 2).copied().unwrap_or(0.0)
