@@ -37,3 +37,50 @@ fn step(bencher: divan::Bencher, res: usize) {
     let mut trainer = trainer_at(res);
     bencher.bench_local(|| trainer.step());
 }
+
+/// The colour MLP alone (14 -> 32 -> 3, as the trainer builds it): forward and backward of one ray's
+/// worth of samples, batched as `render_samples` runs them.
+#[divan::bench(args = [64], sample_count = 50)]
+fn colour_mlp_ray(bencher: divan::Bencher, rows: usize) {
+    use fmov_core::field::mlp::{Mlp, MlpBatch};
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mlp = Mlp::new(&[14, 32, 3], 0.0, &mut rng);
+    let mut batch = MlpBatch::default();
+    let mut grad = vec![0.0; mlp.params.len()];
+    let inputs: Vec<f32> = (0..rows * 14).map(|k| (k as f32 * 0.3).sin()).collect();
+    bencher.bench_local(|| {
+        batch.resize(&mlp, rows);
+        for (j, x) in inputs.chunks_exact(14).enumerate() {
+            batch.set_input(j, x);
+        }
+        mlp.forward_batch(&mut batch);
+        for j in 0..rows {
+            batch.set_d_output(j, &[0.1, -0.2, 0.3]);
+        }
+        mlp.backward_batch(&mut batch, &mut grad);
+        divan::black_box(&grad);
+    });
+}
+
+/// The same ray's samples through the per-sample passes (what texture baking uses), for comparison.
+#[divan::bench(args = [64], sample_count = 50)]
+fn colour_mlp_per_sample(bencher: divan::Bencher, rows: usize) {
+    use fmov_core::field::mlp::Mlp;
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mlp = Mlp::new(&[14, 32, 3], 0.0, &mut rng);
+    let mut scratch: Vec<_> = (0..rows).map(|_| mlp.scratch()).collect();
+    let mut grad = vec![0.0; mlp.params.len()];
+    let mut d_input = [0.0; 14];
+    let inputs: Vec<f32> = (0..rows * 14).map(|k| (k as f32 * 0.3).sin()).collect();
+    bencher.bench_local(|| {
+        for (x, s) in inputs.chunks_exact(14).zip(scratch.iter_mut()) {
+            mlp.forward(x, s);
+        }
+        for s in scratch.iter_mut() {
+            mlp.backward(s, &[0.1, -0.2, 0.3], &mut grad, &mut d_input);
+        }
+        divan::black_box(&grad);
+    });
+}

@@ -281,7 +281,7 @@ pub(crate) fn surface_colour(fields: &Fields, p: &Point3<f64>, scratch: &mut Eva
     let x: Vector3<f32> = p.coords.cast();
     let g = fields.sdf.gradient(&fields.sdf.cell(&x), 0);
     let view = -g / g.norm().max(1e-6);
-    fields.eval(&x, &view, scratch).rgb
+    fields.colour_at(&x, &view, scratch)
 }
 
 fn to_u8(rgb: [f32; 3]) -> [u8; 3] {

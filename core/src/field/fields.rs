@@ -99,14 +99,13 @@ impl Fields {
     }
 }
 
-/// Everything the forward pass computes at one sample, kept for its backward pass.
+/// What the forward pass computes at one sample before the colour MLP, kept for its backward pass.
 #[derive(Debug, Clone)]
 pub struct PointEval {
     pub sdf_cell: Cell,
     pub colour_cell: Cell,
     pub sdf: f32,
     pub gradient: Vector3<f32>,
-    pub rgb: [f32; 3],
 }
 
 /// Per-thread buffers for colour evaluation.
@@ -123,19 +122,26 @@ impl EvalScratch {
 }
 
 impl Fields {
-    /// SDF, its gradient and colour at `x` seen along `view`. Leaves the MLP activations in `scratch`.
-    pub fn eval(&self, x: &Vector3<f32>, view: &Vector3<f32>, scratch: &mut EvalScratch) -> PointEval {
+    /// SDF and its gradient at `x`; writes the colour MLP's input for the view `view` into
+    /// `mlp_input` (features, normal, view), which the caller runs alone or in a batch.
+    pub fn geometry(&self, x: &Vector3<f32>, view: &Vector3<f32>, mlp_input: &mut [f32]) -> PointEval {
         let sdf_cell = self.sdf.cell(x);
         let sdf = self.sdf.value(&sdf_cell, 0);
         let gradient = self.sdf.gradient(&sdf_cell, 0);
         let colour_cell = self.colour.cell(x);
         let f = self.colour.channels;
-        self.colour.values(&colour_cell, &mut scratch.input[..f]);
+        self.colour.values(&colour_cell, &mut mlp_input[..f]);
         let n = gradient / gradient.norm().max(1e-6);
-        scratch.input[f..f + 3].copy_from_slice(n.as_slice());
+        mlp_input[f..f + 3].copy_from_slice(n.as_slice());
         let view = if self.view_dependent { *view } else { Vector3::new(n.dot(view), 0.0, 0.0) };
-        scratch.input[f + 3..f + 6].copy_from_slice(view.as_slice());
+        mlp_input[f + 3..f + 6].copy_from_slice(view.as_slice());
+        PointEval { sdf_cell, colour_cell, sdf, gradient }
+    }
+
+    /// Colour at `x` seen along `view`.
+    pub fn colour_at(&self, x: &Vector3<f32>, view: &Vector3<f32>, scratch: &mut EvalScratch) -> [f32; 3] {
+        self.geometry(x, view, &mut scratch.input);
         let out = self.mlp.forward(&scratch.input, &mut scratch.mlp);
-        PointEval { sdf_cell, colour_cell, sdf, gradient, rgb: [out[0], out[1], out[2]] }
+        [out[0], out[1], out[2]]
     }
 }

@@ -1,8 +1,11 @@
 //! A tiny fully connected network (ReLU hidden layers, sigmoid output) with a hand-written backward
-//! pass. Per-sample calls reuse a caller-owned scratch, so the hot loop allocates nothing.
+//! pass. Per-sample calls reuse a caller-owned scratch, so the hot loop allocates nothing; batched
+//! calls (all samples of a ray at once) keep the samples side by side, so that every inner loop
+//! runs over eight samples and fills the SIMD lanes at any layer width (here 14 -> 32 -> 3).
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
+use wide::f32x8;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Mlp {
@@ -120,6 +123,210 @@ impl Mlp {
     }
 }
 
+/// Samples a batch computes at once: its buffers are padded to a multiple of this.
+const LANES: usize = 8;
+
+/// Activations of one batched forward pass, kept for its backward pass. Every buffer is feature-major
+/// (value f of sample j at `f * stride + j`), so each inner loop runs over eight samples at once with
+/// no horizontal sums, whatever the layer widths.
+#[derive(Debug, Clone, Default)]
+pub struct MlpBatch {
+    rows: usize,
+    /// `rows` rounded up to a multiple of `LANES`; the padding samples are zeros and get no gradient.
+    stride: usize,
+    /// Layer widths, input first (the network's `sizes`).
+    widths: Vec<usize>,
+    /// Post-activation outputs of every layer, input first.
+    acts: Vec<Vec<f32>>,
+    /// dL/d(pre-activation) of the layer being back-propagated; before `backward_batch` the caller
+    /// writes dL/doutput here, after it holds dL/dinput.
+    delta: Vec<f32>,
+    delta_below: Vec<f32>,
+}
+
+impl MlpBatch {
+    /// Buffers for `rows` samples; they grow to the largest batch seen, then stay.
+    pub fn resize(&mut self, mlp: &Mlp, rows: usize) {
+        self.rows = rows;
+        self.stride = rows.div_ceil(LANES) * LANES;
+        self.widths.clone_from(&mlp.sizes);
+        self.acts.resize(mlp.sizes.len(), Vec::new());
+        for (a, &width) in self.acts.iter_mut().zip(&mlp.sizes) {
+            a.resize(width * self.stride, 0.0);
+        }
+        let widest = mlp.sizes.iter().copied().max().unwrap_or(0) * self.stride;
+        self.delta.resize(widest, 0.0);
+        self.delta_below.resize(widest, 0.0);
+        // Padding samples: zero input (finite activations) and zero dL/doutput (no gradient).
+        let (n_in, n_out) = (self.widths[0], self.widths[self.widths.len() - 1]);
+        for f in 0..n_in {
+            self.acts[0][f * self.stride + rows..(f + 1) * self.stride].fill(0.0);
+        }
+        for o in 0..n_out {
+            self.delta[o * self.stride + rows..(o + 1) * self.stride].fill(0.0);
+        }
+    }
+
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Sets sample `j`'s input, before `forward_batch`.
+    pub fn set_input(&mut self, j: usize, input: &[f32]) {
+        for (f, &v) in input.iter().enumerate().take(self.widths[0]) {
+            self.acts[0][f * self.stride + j] = v;
+        }
+    }
+
+    /// Output `k` of sample `j` after `forward_batch`.
+    pub fn output(&self, j: usize, k: usize) -> f32 {
+        self.acts[self.widths.len() - 1][k * self.stride + j]
+    }
+
+    /// Sets sample `j`'s dL/doutput, before `backward_batch`.
+    pub fn set_d_output(&mut self, j: usize, d_output: &[f32]) {
+        let n_out = self.widths[self.widths.len() - 1];
+        for (k, &v) in d_output.iter().enumerate().take(n_out) {
+            self.delta[k * self.stride + j] = v;
+        }
+    }
+
+    /// dL/dinput `f` of sample `j` after `backward_batch`.
+    pub fn d_input(&self, j: usize, f: usize) -> f32 {
+        self.delta[f * self.stride + j]
+    }
+}
+
+impl Mlp {
+    /// Forward pass of the batch's inputs, layer by layer: y_o = b_o + sum_i W_oi x_i, eight samples
+    /// of it at a time in registers.
+    pub fn forward_batch(&self, s: &mut MlpBatch) {
+        let layers = self.sizes.len() - 1;
+        let stride = s.stride;
+        let mut p = 0;
+        for l in 0..layers {
+            let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (w, b) = self.params[p..p + n_in * n_out + n_out].split_at(n_in * n_out);
+            let (below, above) = s.acts.split_at_mut(l + 1);
+            let x = &below[l][..n_in * stride];
+            let last = l + 1 == layers;
+            for ((y_o, w_o), &b_o) in
+                above[0][..n_out * stride].chunks_exact_mut(stride).zip(w.chunks_exact(n_in)).zip(b)
+            {
+                combine_rows(y_o, b_o, n_in, |i| w_o[i], |i| &x[i * stride..(i + 1) * stride]);
+                for y in y_o.iter_mut() {
+                    *y = if last { sigmoid(*y) } else { y.max(0.0) };
+                }
+            }
+            p += n_in * n_out + n_out;
+        }
+    }
+
+    /// Backward pass of the last `forward_batch`, from the dL/doutput set with `set_d_output`: adds
+    /// dL/dparams into `grad`; dL/dinput is then read with `d_input`.
+    pub fn backward_batch(&self, s: &mut MlpBatch, grad: &mut [f32]) {
+        let layers = self.sizes.len() - 1;
+        let stride = s.stride;
+        let n_last = self.output_size();
+        for (d, y) in s.delta[..n_last * stride].iter_mut().zip(&s.acts[layers][..n_last * stride]) {
+            *d *= y * (1.0 - y); // through the sigmoid (padding samples have d = 0)
+        }
+        let mut p_end = self.params.len();
+        for l in (0..layers).rev() {
+            let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
+            let p = p_end - (n_in * n_out + n_out);
+            let w = &self.params[p..p + n_in * n_out];
+            let (gw, gb) = grad[p..p_end].split_at_mut(n_in * n_out);
+            let x = &s.acts[l][..n_in * stride];
+            let delta = &s.delta[..n_out * stride];
+            // dL/dW_oi = sum_j delta_oj x_ij, dL/db_o = sum_j delta_oj.
+            for ((d_o, gw_o), gb_o) in delta.chunks_exact(stride).zip(gw.chunks_exact_mut(n_in)).zip(gb.iter_mut()) {
+                *gb_o += lanes_sum(d_o);
+                for (g, x_i) in gw_o.iter_mut().zip(x.chunks_exact(stride)) {
+                    *g += lanes_dot(d_o, x_i);
+                }
+            }
+            // dL/dx_i = sum_o W_oi delta_o, through the ReLU of the layer below (the input has none).
+            let below = &mut s.delta_below[..n_in * stride];
+            for (i, (dx_i, x_i)) in below.chunks_exact_mut(stride).zip(x.chunks_exact(stride)).enumerate() {
+                combine_rows(dx_i, 0.0, n_out, |o| w[o * n_in + i], |o| &delta[o * stride..(o + 1) * stride]);
+                if l > 0 {
+                    for (dx, &xk) in dx_i.iter_mut().zip(x_i) {
+                        if xk <= 0.0 {
+                            *dx = 0.0;
+                        }
+                    }
+                }
+            }
+            std::mem::swap(&mut s.delta, &mut s.delta_below);
+            p_end = p;
+        }
+    }
+}
+
+/// Chunks of `LANES` samples summed side by side: independent chains that hide the add latency.
+const BLOCK: usize = 4;
+
+/// `out = init + sum_t coeff(t) row(t)` over feature rows (lengths multiples of `LANES`).
+#[inline]
+fn combine_rows<'r>(
+    out: &mut [f32],
+    init: f32,
+    terms: usize,
+    coeff: impl Fn(usize) -> f32,
+    row: impl Fn(usize) -> &'r [f32],
+) {
+    let chunks = out.len() / LANES;
+    let mut c0 = 0;
+    while c0 + BLOCK <= chunks {
+        combine_block::<BLOCK>(out, c0, init, terms, &coeff, &row);
+        c0 += BLOCK;
+    }
+    for c in c0..chunks {
+        combine_block::<1>(out, c, init, terms, &coeff, &row);
+    }
+}
+
+/// `combine_rows` on chunks `c0 .. c0 + B`, their sums in registers.
+#[inline(always)]
+fn combine_block<'r, const B: usize>(
+    out: &mut [f32],
+    c0: usize,
+    init: f32,
+    terms: usize,
+    coeff: &impl Fn(usize) -> f32,
+    row: &impl Fn(usize) -> &'r [f32],
+) {
+    let span = c0 * LANES..(c0 + B) * LANES;
+    let mut acc = [f32x8::splat(init); B];
+    for t in 0..terms {
+        let c = f32x8::splat(coeff(t));
+        for (a, x) in acc.iter_mut().zip(row(t)[span.clone()].as_chunks::<LANES>().0) {
+            *a += f32x8::new(*x) * c;
+        }
+    }
+    for (a, o) in acc.iter().zip(out[span].as_chunks_mut::<LANES>().0) {
+        *o = a.to_array();
+    }
+}
+
+/// Sum of a feature row (length a multiple of `LANES`): a plain `sum()` is one serial chain.
+#[inline]
+fn lanes_sum(a: &[f32]) -> f32 {
+    a.as_chunks::<LANES>().0.iter().fold(f32x8::ZERO, |s, x| s + f32x8::new(*x)).reduce_add()
+}
+
+/// Dot product of two feature rows (lengths multiples of `LANES`), `BLOCK` chains of partial sums.
+#[inline]
+fn lanes_dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [f32x8::ZERO; BLOCK];
+    let (a, b) = (a.as_chunks::<LANES>().0, b.as_chunks::<LANES>().0);
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        acc[k % BLOCK] += f32x8::new(*x) * f32x8::new(*y);
+    }
+    acc.iter().fold(f32x8::ZERO, |s, a| s + *a).reduce_add()
+}
+
 /// Dot product with eight independent partial sums: a single running sum is a dependency chain
 /// the compiler may not reorder, eight of them fill the SIMD lanes. This is the colour MLP's
 /// innermost loop, the largest share of a training step.
@@ -146,6 +353,77 @@ pub fn sigmoid(x: f32) -> f32 {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// The batched passes against central differences, and against the per-sample passes.
+    #[test]
+    fn batched_gradients_match_finite_differences_and_the_per_sample_passes() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let mut mlp = Mlp::new(&[6, 9, 7, 3], 0.1, &mut rng);
+        let inputs: Vec<[f32; 6]> =
+            (0..7).map(|j| std::array::from_fn(|i| ((j * 6 + i) as f32 * 0.61 + 0.3).sin())).collect();
+        let weights = |j: usize| [0.7_f32 - 0.1 * j as f32, -1.3, 0.4 + 0.2 * j as f32];
+        let loss = |m: &Mlp, x: &[[f32; 6]]| -> f64 {
+            let mut s = MlpBatch::default();
+            s.resize(m, x.len());
+            x.iter().enumerate().for_each(|(j, xj)| s.set_input(j, xj));
+            m.forward_batch(&mut s);
+            (0..x.len()).map(|j| (0..3).map(|k| f64::from(s.output(j, k) * weights(j)[k])).sum::<f64>()).sum()
+        };
+        let mut s = MlpBatch::default();
+        s.resize(&mlp, inputs.len());
+        inputs.iter().enumerate().for_each(|(j, xj)| s.set_input(j, xj));
+        mlp.forward_batch(&mut s);
+        let mut one = mlp.scratch();
+        let mut grad_one = vec![0.0; mlp.params.len()];
+        let mut d_in_one = vec![[0.0_f32; 6]; inputs.len()];
+        for (j, xj) in inputs.iter().enumerate() {
+            let y = mlp.forward(xj, &mut one).to_vec();
+            for (a, b) in y.iter().zip((0..3).map(|k| s.output(j, k))) {
+                assert!((a - b).abs() < 1e-5, "sample {j}: output {a} vs batched {b}");
+            }
+            mlp.backward(&mut one, &weights(j), &mut grad_one, &mut d_in_one[j]);
+            s.set_d_output(j, &weights(j));
+        }
+        let mut grad = vec![0.0; mlp.params.len()];
+        mlp.backward_batch(&mut s, &mut grad);
+        for (i, (a, b)) in grad.iter().zip(&grad_one).enumerate() {
+            assert!((a - b).abs() < 1e-4, "param {i}: batched {a} vs per sample {b}");
+        }
+        for (j, d) in d_in_one.iter().enumerate() {
+            for (a, b) in (0..6).map(|i| s.d_input(j, i)).zip(d) {
+                assert!((a - b).abs() < 1e-5, "sample {j}: dL/dinput batched {a} vs per sample {b}");
+            }
+        }
+        // Seven samples put some hidden unit near its ReLU kink, where a step across it spoils the
+        // difference on that side: one of the two one-sided differences must agree.
+        let h = 1e-3;
+        let base = loss(&mlp, &inputs);
+        let agrees = |up: f64, down: f64, a: f32| {
+            let a = f64::from(a);
+            let tol = 0.01 * a.abs() + 3e-3;
+            ((up - base) / f64::from(h) - a).abs() < tol || ((base - down) / f64::from(h) - a).abs() < tol
+        };
+        for i in 0..mlp.params.len() {
+            let orig = mlp.params[i];
+            mlp.params[i] = orig + h;
+            let up = loss(&mlp, &inputs);
+            mlp.params[i] = orig - h;
+            let down = loss(&mlp, &inputs);
+            mlp.params[i] = orig;
+            assert!(agrees(up, down, grad[i]), "param {i}: {up} / {down} around {base} vs {}", grad[i]);
+        }
+        for j in 0..inputs.len() {
+            for i in 0..6 {
+                let mut x = inputs.clone();
+                x[j][i] += h;
+                let up = loss(&mlp, &x);
+                x[j][i] -= 2.0 * h;
+                let down = loss(&mlp, &x);
+                let a = s.d_input(j, i);
+                assert!(agrees(up, down, a), "sample {j} input {i}: {up} / {down} around {base} vs {a}");
+            }
+        }
+    }
 
     #[test]
     fn gradients_match_finite_differences() {

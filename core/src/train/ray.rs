@@ -2,9 +2,9 @@
 //! worker's gradient accumulators. Optionally also the gradient with respect to the ray's origin and
 //! direction, through which camera poses are optimised.
 
-use crate::field::fields::{EvalScratch, Fields, PointEval};
+use crate::field::fields::{Fields, PointEval};
 use crate::field::grid::{GridGrad, values_spatial_grad};
-use crate::field::mlp::MlpScratch;
+use crate::field::mlp::MlpBatch;
 use crate::render::neus::{Sample, SampleGrad, SampleState, composite, composite_backward};
 use crate::render::occupancy::{Occupancy, sphere_bounds};
 use crate::render::sampler::{SamplerConfig, SamplerScratch, sample_ray};
@@ -59,8 +59,10 @@ pub(super) struct Worker {
     pub(super) match_px: f64,
     pub(super) match_rays: usize,
     pub(super) samples: usize,
-    pub(super) eval: EvalScratch,
-    pub(super) mlp_scratch: Vec<MlpScratch>,
+    /// The colour MLP's activations for all samples of the ray being rendered.
+    pub(super) colour: MlpBatch,
+    /// One sample's colour MLP input, on its way into the batch.
+    pub(super) mlp_input: Vec<f32>,
     pub(super) sampler: SamplerScratch,
     pub(super) t: Vec<f32>,
     pub(super) delta: Vec<f32>,
@@ -68,7 +70,6 @@ pub(super) struct Worker {
     pub(super) neus: Vec<Sample>,
     pub(super) states: Vec<SampleState>,
     pub(super) grads: Vec<SampleGrad>,
-    pub(super) d_input: Vec<f32>,
     /// d loss / d pose correction per frame (omega, v / scale), when poses are optimised.
     pub(super) pose_grad: Vec<[f64; 6]>,
 }
@@ -86,8 +87,8 @@ impl Worker {
             match_px: 0.0,
             match_rays: 0,
             samples: 0,
-            eval: EvalScratch::new(fields),
-            mlp_scratch: Vec::new(),
+            colour: MlpBatch::default(),
+            mlp_input: vec![0.0; fields.mlp.input_size()],
             sampler: SamplerScratch::default(),
             t: Vec::with_capacity(samples),
             delta: Vec::with_capacity(samples),
@@ -95,7 +96,6 @@ impl Worker {
             neus: Vec::with_capacity(samples),
             states: Vec::with_capacity(samples),
             grads: Vec::with_capacity(samples),
-            d_input: vec![0.0; fields.mlp.input_size()],
             pose_grad: Vec::new(),
         }
     }
@@ -231,19 +231,23 @@ pub(super) fn render_samples(
     let target_opacity = if job.inside_mask { 1.0 } else { 0.0 };
     let k = w.t.len();
     // Buffers grow to the longest ray seen, then stay (no allocation in the steady state).
-    if w.mlp_scratch.len() < k {
-        w.mlp_scratch.resize(k, fields.mlp.scratch());
+    if w.states.len() < k {
         w.states.resize(k, SampleState::default());
         w.grads.resize(k, SampleGrad::default());
     }
+    w.colour.resize(&fields.mlp, k);
     w.points.clear();
     w.neus.clear();
     for i in 0..k {
         let x = job.origin + job.dir * w.t[i];
-        let p = fields.eval(&x, &job.dir, &mut w.eval);
-        std::mem::swap(&mut w.mlp_scratch[i], &mut w.eval.mlp);
-        w.neus.push(Sample { sdf: p.sdf, cos: job.dir.dot(&p.gradient), delta: w.delta[i], rgb: p.rgb, d_weight: 0.0 });
-        w.points.push(p);
+        w.points.push(fields.geometry(&x, &job.dir, &mut w.mlp_input));
+        w.colour.set_input(i, &w.mlp_input);
+    }
+    // The colour of all the ray's samples in one batched pass.
+    fields.mlp.forward_batch(&mut w.colour);
+    for (i, p) in w.points.iter().enumerate() {
+        let rgb = [w.colour.output(i, 0), w.colour.output(i, 1), w.colour.output(i, 2)];
+        w.neus.push(Sample { sdf: p.sdf, cos: job.dir.dot(&p.gradient), delta: w.delta[i], rgb, d_weight: 0.0 });
     }
     w.samples += k;
     let inv_s = fields.inv_s();
@@ -322,39 +326,45 @@ pub(super) fn render_samples(
         w.d_variance += d_inv_s * 10.0 * inv_s;
     }
 
+    // Colour MLP, batched: back to the features, the normal and the view input of every sample.
+    for i in 0..k {
+        w.colour.set_d_output(i, &w.grads[i].rgb);
+    }
+    fields.mlp.backward_batch(&mut w.colour, &mut w.mlp_grad);
     let f = fields.colour.channels;
     for i in 0..k {
         let p = &w.points[i];
+        for (c, d) in w.mlp_input.iter_mut().enumerate() {
+            *d = w.colour.d_input(i, c);
+        }
+        let d_input = &w.mlp_input;
         let g = p.gradient;
         let norm = g.norm().max(1e-6);
         let eik = norm - 1.0;
         w.eikonal += f64::from(eik * eik);
         let mut d_g = g * (scales.eikonal * 2.0 * eik / norm);
         d_g += job.dir * w.grads[i].cos;
-        // Colour MLP: back to the features, the normal and (ignored) the view direction.
-        let d_out = w.grads[i].rgb;
-        fields.mlp.backward(&mut w.mlp_scratch[i], &d_out, &mut w.mlp_grad, &mut w.d_input);
         let n = g / norm;
-        let mut d_n = Vector3::new(w.d_input[f], w.d_input[f + 1], w.d_input[f + 2]);
+        let mut d_n = Vector3::new(d_input[f], d_input[f + 1], d_input[f + 2]);
         if !fields.view_dependent {
             // The view slot holds cos = n . dir.
-            d_n += job.dir * w.d_input[f + 3];
+            d_n += job.dir * d_input[f + 3];
         }
         d_g += (d_n - n * n.dot(&d_n)) / norm;
         w.sdf_grad.add_value_and_gradient(&p.sdf_cell, 0, w.grads[i].sdf, &d_g);
-        w.colour_grad.add_values(&p.colour_cell, &w.d_input[..f]);
+        w.colour_grad.add_values(&p.colour_cell, &d_input[..f]);
         if let Some(rg) = ray_grad.as_deref_mut() {
             // x = origin + t dir: through the SDF value, its gradient (Hessian) and the colour features.
             let d_x = g * w.grads[i].sdf
                 + fields.sdf.hessian(&p.sdf_cell, 0) * d_g
-                + values_spatial_grad(&fields.colour, &p.colour_cell, &w.d_input[..f]);
+                + values_spatial_grad(&fields.colour, &p.colour_cell, &d_input[..f]);
             let d_x = if d_points.is_empty() { d_x } else { d_x + d_points[i].cast::<f32>() };
             rg.origin += d_x;
             // The direction also enters the cosine and the colour MLP's view input directly.
             let d_view = if fields.view_dependent {
-                Vector3::new(w.d_input[f + 3], w.d_input[f + 4], w.d_input[f + 5])
+                Vector3::new(d_input[f + 3], d_input[f + 4], d_input[f + 5])
             } else {
-                n * w.d_input[f + 3]
+                n * d_input[f + 3]
             };
             rg.dir += d_x * w.t[i] + g * w.grads[i].cos + d_view;
         }
