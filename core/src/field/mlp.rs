@@ -131,8 +131,8 @@ const LANES: usize = 8;
 /// no horizontal sums, whatever the layer widths.
 #[derive(Debug, Clone, Default)]
 pub struct MlpBatch {
-    rows: usize,
-    /// `rows` rounded up to a multiple of `LANES`; the padding samples are zeros and get no gradient.
+    /// The batch's sample count rounded up to a multiple of `LANES`; the padding samples are zeros
+    /// and get no gradient.
     stride: usize,
     /// Layer widths, input first (the network's `sizes`).
     widths: Vec<usize>,
@@ -147,7 +147,6 @@ pub struct MlpBatch {
 impl MlpBatch {
     /// Buffers for `rows` samples; they grow to the largest batch seen, then stay.
     pub fn resize(&mut self, mlp: &Mlp, rows: usize) {
-        self.rows = rows;
         self.stride = rows.div_ceil(LANES) * LANES;
         self.widths.clone_from(&mlp.sizes);
         self.acts.resize(mlp.sizes.len(), Vec::new());
@@ -165,10 +164,6 @@ impl MlpBatch {
         for o in 0..n_out {
             self.delta[o * self.stride + rows..(o + 1) * self.stride].fill(0.0);
         }
-    }
-
-    pub fn rows(&self) -> usize {
-        self.rows
     }
 
     /// Sets sample `j`'s input, before `forward_batch`.
@@ -328,8 +323,8 @@ fn lanes_dot(a: &[f32], b: &[f32]) -> f32 {
 }
 
 /// Dot product with eight independent partial sums: a single running sum is a dependency chain
-/// the compiler may not reorder, eight of them fill the SIMD lanes. This is the colour MLP's
-/// innermost loop, the largest share of a training step.
+/// the compiler may not reorder, eight of them fill the SIMD lanes. The per-sample passes' innermost
+/// loop (texture baking, surface colours; training runs the batched passes).
 #[inline]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let (a_chunks, a_rest) = a.as_chunks::<8>();

@@ -61,8 +61,8 @@ pub(super) struct Worker {
     pub(super) samples: usize,
     /// The colour MLP's activations for all samples of the ray being rendered.
     pub(super) colour: MlpBatch,
-    /// One sample's colour MLP input, on its way into the batch.
-    pub(super) mlp_input: Vec<f32>,
+    /// One sample's colour MLP input on its way into the batch, then its dL/dinput on the way out.
+    pub(super) mlp_row: Vec<f32>,
     pub(super) sampler: SamplerScratch,
     pub(super) t: Vec<f32>,
     pub(super) delta: Vec<f32>,
@@ -88,7 +88,7 @@ impl Worker {
             match_rays: 0,
             samples: 0,
             colour: MlpBatch::default(),
-            mlp_input: vec![0.0; fields.mlp.input_size()],
+            mlp_row: vec![0.0; fields.mlp.input_size()],
             sampler: SamplerScratch::default(),
             t: Vec::with_capacity(samples),
             delta: Vec::with_capacity(samples),
@@ -240,8 +240,8 @@ pub(super) fn render_samples(
     w.neus.clear();
     for i in 0..k {
         let x = job.origin + job.dir * w.t[i];
-        w.points.push(fields.geometry(&x, &job.dir, &mut w.mlp_input));
-        w.colour.set_input(i, &w.mlp_input);
+        w.points.push(fields.geometry(&x, &job.dir, &mut w.mlp_row));
+        w.colour.set_input(i, &w.mlp_row);
     }
     // The colour of all the ray's samples in one batched pass.
     fields.mlp.forward_batch(&mut w.colour);
@@ -334,10 +334,10 @@ pub(super) fn render_samples(
     let f = fields.colour.channels;
     for i in 0..k {
         let p = &w.points[i];
-        for (c, d) in w.mlp_input.iter_mut().enumerate() {
+        for (c, d) in w.mlp_row.iter_mut().enumerate() {
             *d = w.colour.d_input(i, c);
         }
-        let d_input = &w.mlp_input;
+        let d_input = &w.mlp_row;
         let g = p.gradient;
         let norm = g.norm().max(1e-6);
         let eik = norm - 1.0;
