@@ -137,22 +137,32 @@ impl Grid {
 
 /// Accumulates d loss / d voxel values for one grid. One per worker thread; the trainer sums them over
 /// the voxels they touched.
+///
+/// The touched voxels are kept per block of [`GridGrad::BLOCK_VOXELS`] consecutive voxels, so that the
+/// reduction over workers and the optimiser's sparse update can run on the blocks in parallel (each
+/// block owns a disjoint slice of the grid) and visit nearby memory together.
 #[derive(Debug, Clone)]
 pub struct GridGrad {
     pub channels: usize,
     pub grad: Vec<f32>,
-    /// Voxels written since the last `clear`, each once.
-    pub touched: Vec<u32>,
+    /// Voxels written since the last `clear`, each once, by block: block b holds voxels in
+    /// b * BLOCK_VOXELS .. (b + 1) * BLOCK_VOXELS.
+    blocks: Vec<Vec<u32>>,
     stamp: Vec<bool>,
 }
 
 impl GridGrad {
+    /// Voxels per block (a power of two): 64 blocks for a 64^3 grid, 512 for 128^3.
+    pub const BLOCK_VOXELS: usize = 1 << Self::BLOCK_SHIFT;
+    const BLOCK_SHIFT: u32 = 12;
+
     pub fn new(grid: &Grid) -> Self {
+        let voxels = grid.voxel_count();
         Self {
             channels: grid.channels,
             grad: vec![0.0; grid.data.len()],
-            touched: Vec::new(),
-            stamp: vec![false; grid.voxel_count()],
+            blocks: vec![Vec::new(); voxels.div_ceil(Self::BLOCK_VOXELS)],
+            stamp: vec![false; voxels],
         }
     }
 
@@ -161,8 +171,22 @@ impl GridGrad {
         let s = &mut self.stamp[voxel as usize];
         if !*s {
             *s = true;
-            self.touched.push(voxel);
+            self.blocks[(voxel >> Self::BLOCK_SHIFT) as usize].push(voxel);
         }
+    }
+
+    /// The touched voxels, block by block.
+    pub fn blocks(&self) -> &[Vec<u32>] {
+        &self.blocks
+    }
+
+    /// The touched voxels, each once.
+    pub fn touched(&self) -> impl Iterator<Item = u32> + '_ {
+        self.blocks.iter().flatten().copied()
+    }
+
+    pub fn touched_count(&self) -> usize {
+        self.blocks.iter().map(Vec::len).sum()
     }
 
     /// Backward of [`Grid::value`] and [`Grid::gradient`] of channel `ch`: `d_value` = dL/dvalue,
@@ -192,26 +216,60 @@ impl GridGrad {
         }
     }
 
-    /// Adds another accumulator's gradients (the per-thread reduction).
-    pub fn merge_from(&mut self, other: &GridGrad) {
+    /// Adds the other accumulators' gradients, in their order (the per-thread reduction), block by
+    /// block in parallel: the sums are the same, to the bit, as adding them one after another.
+    pub fn merge_from_all(&mut self, others: &[&GridGrad]) {
+        use rayon::prelude::*;
         let ch = self.channels;
-        for &v in &other.touched {
-            self.touch(v);
-            let base = v as usize * ch;
-            for i in base..base + ch {
-                self.grad[i] += other.grad[i];
-            }
-        }
+        let block = Self::BLOCK_VOXELS;
+        self.grad
+            .par_chunks_mut(block * ch)
+            .zip(self.stamp.par_chunks_mut(block))
+            .zip(self.blocks.par_iter_mut())
+            .enumerate()
+            .for_each(|(b, ((grad, stamp), touched))| {
+                let first = b * block;
+                for other in others {
+                    for &v in &other.blocks[b] {
+                        let local = v as usize - first;
+                        if !stamp[local] {
+                            stamp[local] = true;
+                            touched.push(v);
+                        }
+                        let (dst, src) = (&mut grad[local * ch..(local + 1) * ch], &other.grad[v as usize * ch..]);
+                        for (d, s) in dst.iter_mut().zip(src) {
+                            *d += s;
+                        }
+                    }
+                }
+            });
+    }
+
+    /// Calls `f(voxel, its gradient row)` on every touched voxel, blocks in parallel.
+    pub fn for_each_touched(&mut self, f: impl Fn(u32, &mut [f32]) + Sync) {
+        use rayon::prelude::*;
+        let ch = self.channels;
+        let block = Self::BLOCK_VOXELS;
+        self.grad.par_chunks_mut(block * ch).zip(self.blocks.par_iter()).enumerate().for_each(
+            |(b, (grad, touched))| {
+                for &v in touched {
+                    let local = v as usize - b * block;
+                    f(v, &mut grad[local * ch..(local + 1) * ch]);
+                }
+            },
+        );
     }
 
     /// Resets the touched entries to zero.
     pub fn clear(&mut self) {
-        for &v in &self.touched {
-            let base = v as usize * self.channels;
-            self.grad[base..base + self.channels].iter_mut().for_each(|g| *g = 0.0);
-            self.stamp[v as usize] = false;
+        for touched in &mut self.blocks {
+            for &v in touched.iter() {
+                let base = v as usize * self.channels;
+                self.grad[base..base + self.channels].iter_mut().for_each(|g| *g = 0.0);
+                self.stamp[v as usize] = false;
+            }
+            touched.clear();
         }
-        self.touched.clear();
     }
 }
 
@@ -299,8 +357,8 @@ mod tests {
         let cell = g.cell(&x);
         grad.add_value_and_gradient(&cell, 0, a, &b);
         grad.add_values(&cell, &c);
-        assert_eq!(grad.touched.len(), 8);
-        for &v in &grad.touched.clone() {
+        assert_eq!(grad.touched_count(), 8);
+        for v in grad.touched().collect::<Vec<_>>() {
             for ch in 0..3 {
                 let i = v as usize * 3 + ch;
                 let orig = g.data[i];
@@ -326,6 +384,43 @@ mod tests {
             assert!((fd - sg[axis]).abs() < 1e-2, "{fd} vs {}", sg[axis]);
         }
         grad.clear();
-        assert!(grad.grad.iter().all(|v| *v == 0.0) && grad.touched.is_empty());
+        assert!(grad.grad.iter().all(|v| *v == 0.0) && grad.touched_count() == 0);
+    }
+
+    /// The parallel reduction over workers gives every voxel the plain sum of the workers' gradients,
+    /// lists the union of their touched voxels once, and clears back to zero.
+    #[test]
+    fn merging_sums_gradients_over_the_union_of_touched_voxels() {
+        let g = random_grid(33, 2, 5); // 35937 voxels: several blocks, the last one partial
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut workers: Vec<GridGrad> = (0..3).map(|_| GridGrad::new(&g)).collect();
+        for w in &mut workers {
+            for _ in 0..500 {
+                let cell = g.cell(&random_point(&mut rng));
+                w.add_values(&cell, &[rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)]);
+            }
+        }
+        let mut expected = vec![0.0_f32; g.data.len()];
+        let mut union = std::collections::BTreeSet::new();
+        for w in &workers {
+            w.touched().for_each(|v| {
+                union.insert(v);
+            });
+            for (e, v) in expected.iter_mut().zip(&w.grad) {
+                *e += v;
+            }
+        }
+        let (first, rest) = workers.split_at_mut(1);
+        let others: Vec<&GridGrad> = rest.iter().collect();
+        first[0].merge_from_all(&others);
+        let merged = &mut first[0];
+        let listed: Vec<u32> = merged.touched().collect();
+        assert_eq!(listed.len(), union.len(), "each touched voxel listed once");
+        assert!(listed.iter().all(|v| union.contains(v)));
+        for (i, (e, m)) in expected.iter().zip(&merged.grad).enumerate() {
+            assert!((e - m).abs() <= 1e-6 * e.abs().max(1.0), "entry {i}: {m} vs {e}");
+        }
+        merged.clear();
+        assert!(merged.grad.iter().all(|v| *v == 0.0) && merged.touched_count() == 0);
     }
 }

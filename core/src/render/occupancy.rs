@@ -5,6 +5,7 @@
 
 use crate::field::grid::Grid;
 use nalgebra::Vector3;
+use rayon::prelude::*;
 
 #[derive(Debug, Clone)]
 pub struct Occupancy {
@@ -17,25 +18,31 @@ impl Occupancy {
     pub fn from_sdf(sdf: &Grid, band: f32) -> Self {
         let r = sdf.res;
         let cells = r - 1;
-        let mut bits = vec![false; cells * cells * cells];
         let at = |i: usize, j: usize, k: usize| sdf.data[i + r * (j + r * k)];
-        let mut occupied = 0;
-        for k in 0..cells {
-            for j in 0..cells {
-                for i in 0..cells {
-                    let mut lo = f32::INFINITY;
-                    let mut hi = f32::NEG_INFINITY;
-                    for c in 0..8 {
-                        let v = at(i + (c & 1), j + ((c >> 1) & 1), k + ((c >> 2) & 1));
-                        lo = lo.min(v);
-                        hi = hi.max(v);
+        // One slab of cells per z, in parallel (this runs every few steps on up to 127^3 cells).
+        let mut bits = vec![false; cells * cells * cells];
+        let occupied = bits
+            .par_chunks_mut(cells * cells)
+            .enumerate()
+            .map(|(k, slab)| {
+                let mut occupied = 0;
+                for j in 0..cells {
+                    for i in 0..cells {
+                        let mut lo = f32::INFINITY;
+                        let mut hi = f32::NEG_INFINITY;
+                        for c in 0..8 {
+                            let v = at(i + (c & 1), j + ((c >> 1) & 1), k + ((c >> 2) & 1));
+                            lo = lo.min(v);
+                            hi = hi.max(v);
+                        }
+                        let near = lo < band && hi > -band;
+                        slab[i + cells * j] = near;
+                        occupied += usize::from(near);
                     }
-                    let near = lo < band && hi > -band;
-                    bits[i + cells * (j + cells * k)] = near;
-                    occupied += usize::from(near);
                 }
-            }
-        }
+                occupied
+            })
+            .sum();
         Self { cells, bits, occupied }
     }
 

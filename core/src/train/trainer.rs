@@ -583,9 +583,11 @@ impl Trainer {
         let (first, rest) = self.workers.split_at_mut(1);
         let smooth = self.config.weight_smooth;
         let master = &mut first[0];
+        let others: Vec<&GridGrad> = rest.iter().map(|w| &w.sdf_grad).collect();
+        master.sdf_grad.merge_from_all(&others);
+        let others: Vec<&GridGrad> = rest.iter().map(|w| &w.colour_grad).collect();
+        master.colour_grad.merge_from_all(&others);
         for w in rest.iter() {
-            master.sdf_grad.merge_from(&w.sdf_grad);
-            master.colour_grad.merge_from(&w.colour_grad);
             for (a, b) in master.mlp_grad.iter_mut().zip(&w.mlp_grad) {
                 *a += b;
             }
@@ -611,20 +613,18 @@ impl Trainer {
         let cell_scale = (c.fields.sdf_res.max(2) - 1) as f32 / (self.fields.sdf.res - 1) as f32;
         if !self.freeze_fields {
             let lr_sdf = c.lr_sdf * f * cell_scale;
-            self.adam_sdf.update_rows(
-                &mut self.fields.sdf.data,
-                &master.sdf_grad.grad,
-                &master.sdf_grad.touched,
-                1,
-                lr_sdf,
-            );
+            let block = GridGrad::BLOCK_VOXELS;
+            let (sdf, colour) = (&master.sdf_grad, &master.colour_grad);
+            self.adam_sdf.update_blocks(&mut self.fields.sdf.data, &sdf.grad, sdf.blocks(), block, 1, lr_sdf);
             let ch = self.fields.colour.channels;
-            self.adam_colour.update_rows(
+            let lr_colour = c.lr_colour * f;
+            self.adam_colour.update_blocks(
                 &mut self.fields.colour.data,
-                &master.colour_grad.grad,
-                &master.colour_grad.touched,
+                &colour.grad,
+                colour.blocks(),
+                block,
                 ch,
-                c.lr_colour * f,
+                lr_colour,
             );
             self.adam_mlp.update(&mut self.fields.mlp.params, &master.mlp_grad, c.lr_mlp * f);
             let mut variance = [self.fields.variance];
@@ -664,15 +664,15 @@ impl Trainer {
 /// (the neighbours' own terms are left out: a cheap, local smoothing pull).
 fn add_laplacian_grad(grid: &crate::field::grid::Grid, grad: &mut GridGrad, weight: f32) {
     let r = grid.res;
-    let n = grad.touched.len().max(1) as f32;
-    for idx in 0..grad.touched.len() {
-        let v = grad.touched[idx] as usize;
+    let n = grad.touched_count().max(1) as f32;
+    let d = &grid.data;
+    grad.for_each_touched(|v, g| {
+        let v = v as usize;
         let (i, j, k) = (v % r, (v / r) % r, v / (r * r));
         if i == 0 || j == 0 || k == 0 || i + 1 == r || j + 1 == r || k + 1 == r {
-            continue;
+            return;
         }
-        let d = &grid.data;
         let mean = (d[v - 1] + d[v + 1] + d[v - r] + d[v + r] + d[v - r * r] + d[v + r * r]) / 6.0;
-        grad.grad[v] += weight * (d[v] - mean) / n;
-    }
+        g[0] += weight * (d[v] - mean) / n;
+    });
 }
