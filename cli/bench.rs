@@ -107,11 +107,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
     }
     std::fs::write(args.out.join("bench.json"), serde_json::to_string_pretty(&table)?)?;
-    println!(
-        "\n| scan | method | AUC_ATE | RPE_t cm | RPE_r deg | HD_RMSE mm | wall s |\n|---|---|---|---|---|---|---|"
-    );
+    outln!("\n| scan | method | AUC_ATE | RPE_t cm | RPE_r deg | HD_RMSE mm | wall s |\n|---|---|---|---|---|---|---|");
     for e in &table {
-        println!("{}", markdown_row(e));
+        outln!("{}", markdown_row(e));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -18,14 +18,14 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let scan = Scan::open(&args.scan)?;
     let report = scan.validate()?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        outln!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(ExitCode::SUCCESS);
     }
     let first = &report.per_frame[0].stem;
     let last = &report.per_frame[report.frames - 1].stem;
-    println!("scan          {}", args.scan.display());
-    println!("frames        {} ({first} .. {last}), {} x {} px", report.frames, report.width, report.height);
-    println!(
+    outln!("scan          {}", args.scan.display());
+    outln!("frames        {} ({first} .. {last}), {} x {} px", report.frames, report.width, report.height);
+    outln!(
         "intrinsics    fx {:.2}  fy {:.2}  cx {:.2}  cy {:.2}  ({})",
         report.fx,
         report.fy,
@@ -33,24 +33,24 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         report.cy,
         if report.distorted { "with distortion" } else { "no distortion" }
     );
-    println!("masks         {} of {} frames", report.masks, report.frames);
-    println!(
+    outln!("masks         {} of {} frames", report.masks, report.frames);
+    outln!(
         "ground truth  poses: {}, mesh: {}",
         if report.gt_poses { "yes" } else { "no" },
         if report.gt_mesh { "yes" } else { "no" }
     );
     if report.masks > 0 {
-        println!("mask area per frame (object pixels):");
+        outln!("mask area per frame (object pixels):");
         for chunk in report.per_frame.chunks(8) {
             let line: Vec<String> = chunk
                 .iter()
                 .map(|f| format!("{}:{:>7}", f.stem, f.mask_area.map_or("-".to_string(), |a| a.to_string())))
                 .collect();
-            println!("  {}", line.join("  "));
+            outln!("  {}", line.join("  "));
         }
         let empty = report.empty_mask_frames();
         if !empty.is_empty() {
-            println!(
+            outln!(
                 "warning: {} frame(s) have an empty mask (object not visible; training skips them): {}",
                 empty.len(),
                 stems(&report, &empty)
@@ -59,14 +59,14 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         let border: Vec<usize> =
             report.per_frame.iter().enumerate().filter(|(_, f)| f.touches_border).map(|(i, _)| i).collect();
         if !border.is_empty() {
-            println!(
+            outln!(
                 "warning: the object touches the image border (may be partly out of view) in {} frame(s): {}",
                 border.len(),
                 stems(&report, &border)
             );
         }
     }
-    println!("valid");
+    outln!("valid");
     Ok(ExitCode::SUCCESS)
 }
 

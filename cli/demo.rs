@@ -28,7 +28,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         bail!("{}: the demo scan is not there; pass --scan with a scan folder", scan.display());
     }
     let mode = if args.pose_free { "pose-free" } else { "known poses" };
-    println!("fmov demo: reconstructing {} ({mode}, fast preset)", scan.display());
+    outln!("fmov demo: reconstructing {} ({mode}, fast preset)", scan.display());
     let code = reconstruct::run(&reconstruct::Args {
         scan: scan.clone(),
         out: args.out.clone(),

@@ -25,23 +25,23 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let metrics = evaluate_folder(&scan, &args.result, &options)?;
     print_table(&metrics);
     let path = metrics.write(&args.result)?;
-    println!("wrote {}", path.display());
+    outln!("wrote {}", path.display());
     Ok(ExitCode::SUCCESS)
 }
 
 fn print_table(m: &Metrics) {
     let f = |v: Option<f64>, digits: usize| v.map_or("n/a".to_string(), |v| format!("{v:.digits$}"));
-    println!("frames estimated   {} of {}", m.frames_estimated, m.frames_total);
-    println!("metric             value");
-    println!("hd_rmse_mm         {}", f(m.hd_rmse_mm, 3));
-    println!("hd_pred_to_gt_mm   {}", f(m.hd_pred_to_gt_mm, 3));
-    println!("hd_gt_to_pred_mm   {}", f(m.hd_gt_to_pred_mm, 3));
-    println!("chamfer_mm         {}", f(m.chamfer_mm, 3));
-    println!("ate_rmse_cm        {}", f(m.ate_rmse_cm, 3));
-    println!("auc_ate            {:.3}  (0..10, 10 = perfect)", m.auc_ate);
-    println!("rpe_t_cm           {}", f(m.rpe_t_cm, 3));
-    println!("rpe_r_deg          {}", f(m.rpe_r_deg, 3));
+    outln!("frames estimated   {} of {}", m.frames_estimated, m.frames_total);
+    outln!("metric             value");
+    outln!("hd_rmse_mm         {}", f(m.hd_rmse_mm, 3));
+    outln!("hd_pred_to_gt_mm   {}", f(m.hd_pred_to_gt_mm, 3));
+    outln!("hd_gt_to_pred_mm   {}", f(m.hd_gt_to_pred_mm, 3));
+    outln!("chamfer_mm         {}", f(m.chamfer_mm, 3));
+    outln!("ate_rmse_cm        {}", f(m.ate_rmse_cm, 3));
+    outln!("auc_ate            {:.3}  (0..10, 10 = perfect)", m.auc_ate);
+    outln!("rpe_t_cm           {}", f(m.rpe_t_cm, 3));
+    outln!("rpe_r_deg          {}", f(m.rpe_r_deg, 3));
     for note in &m.notes {
-        println!("note: {note}");
+        outln!("note: {note}");
     }
 }

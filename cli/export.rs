@@ -63,11 +63,11 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     match args.format {
         Format::Nerfstudio => {
             let n = write_transforms(&scan, &poses, unit, &args.to)?;
-            println!("wrote {} with {n} frames (unit: {})", args.to.join("transforms.json").display(), unit.as_str());
+            outln!("wrote {} with {n} frames (unit: {})", args.to.join("transforms.json").display(), unit.as_str());
         }
         Format::Colmap => {
             let s = write_colmap(&scan, &poses, &mesh, unit, &args.to)?;
-            println!(
+            outln!(
                 "wrote a COLMAP text model to {}: {} images, {} points, {} observations (unit: {})",
                 args.to.join("sparse/0").display(),
                 s.images,

@@ -66,7 +66,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     for w in &summary.warnings {
         eprintln!("warning: {w}");
     }
-    println!(
+    outln!(
         "imported {} ({kind:?}) into {}: {} frames, {} masks{}",
         args.source.display(),
         args.out.display(),
@@ -75,7 +75,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         if summary.poses { ", poses in gt/poses.json" } else { "" }
     );
     if summary.masks == 0 {
-        println!("next: fmov masks {} --frame 0 --click X,Y", args.out.display());
+        outln!("next: fmov masks {} --frame 0 --click X,Y", args.out.display());
     }
     Ok(ExitCode::SUCCESS)
 }

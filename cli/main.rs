@@ -1,5 +1,16 @@
 //! `fmov`: the headless engine's command line. It depends on `fmov-core` only (no GUI crates).
 
+/// `println!` for the commands' output. A reader that has gone away (`fmov eval ... | head`) ends the
+/// program quietly (status 0), as Unix tools do, instead of the panic `println!` gives.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout().lock(), $($arg)*) {
+            $crate::stdout_failed(&e);
+        }
+    }};
+}
+
 mod bench;
 mod check;
 mod demo;
@@ -50,6 +61,15 @@ enum Command {
     Import(import::Args),
     /// Score a result folder (poses.json + mesh) against a scan's ground truth; writes metrics.json.
     Eval(eval::Args),
+}
+
+/// Standard output cannot be written: a closed pipe is the reader's choice, anything else an error.
+fn stdout_failed(e: &std::io::Error) -> ! {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(0);
+    }
+    eprintln!("error: writing to standard output: {e}");
+    std::process::exit(1)
 }
 
 fn main() -> ExitCode {

@@ -74,7 +74,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         &cancel,
     )?;
     bar.finish_and_clear();
-    println!(
+    outln!(
         "{} masks written to {} by {} + {} ({:.0} ms per frame){}",
         summary.written.len(),
         scan.root.join("masks").display(),
@@ -92,12 +92,12 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             let ours = scan.load_mask(i)?.map(|m| Mask::from_grey(&m));
             let theirs = Mask::from_grey(&reference.to_luma8());
             let iou = ours.map_or(0.0, |m| m.iou(&theirs));
-            println!("frame {i:4} {}  iou {iou:.3}", f.stem);
+            outln!("frame {i:4} {}  iou {iou:.3}", f.stem);
             ious.push(iou);
         }
         let mean = ious.iter().sum::<f64>() / ious.len().max(1) as f64;
         let worst = ious.iter().copied().fold(1.0, f64::min);
-        println!("mean iou {mean:.3}, worst {worst:.3}");
+        outln!("mean iou {mean:.3}, worst {worst:.3}");
     }
     Ok(ExitCode::SUCCESS)
 }

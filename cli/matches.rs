@@ -54,7 +54,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         v.sort_unstable();
         v.get(v.len() / 2).copied().unwrap_or(0)
     };
-    println!(
+    outln!(
         "{} pairs, {total} matches ({} per adjacent pair, median) by {} in {:.1} s -> {}",
         set.pairs.len(),
         median(adjacent),

@@ -138,7 +138,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             "normalisation": result.normalisation,
         }),
     )?;
-    println!(
+    outln!(
         "reconstructed {} in {wall_s:.1} s: {} triangles, {:.2} M samples/s; wrote {}",
         args.scan.display(),
         result.mesh.triangles.len(),
@@ -275,7 +275,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
         }),
     )?;
     let phases: Vec<String> = result.phases.iter().map(|p| format!("{} {:.0} s", p.phase, p.wall_s)).collect();
-    println!(
+    outln!(
         "reconstructed {} without poses in {wall_s:.1} s ({}): {} triangles; wrote {}",
         args.scan.display(),
         phases.join(", "),

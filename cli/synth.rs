@@ -70,7 +70,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     bar.finish_and_clear();
     let min_area = summary.mask_areas.iter().min().copied().unwrap_or(0);
     let max_area = summary.mask_areas.iter().max().copied().unwrap_or(0);
-    println!(
+    outln!(
         "wrote {} frames to {} in {:.1} s (visible object: {min_area} to {max_area} px)",
         summary.frames,
         args.out.display(),

@@ -146,6 +146,26 @@ fn check_rejects_bad_scans_cleanly() {
     assert!(err.contains("000001.png"), "{err}");
 }
 
+/// `fmov check SCAN | head -0`: standard output is a pipe whose reader has gone. The command ends
+/// quietly with success, as Unix tools do, rather than panicking on the first line it prints.
+#[test]
+fn output_to_a_closed_pipe_ends_quietly() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().join("s");
+    synth_mustard(&out, &["--frames", "3", "--width", "64", "--height", "48", "--focal", "61"]);
+    let (reader, writer) = std::io::pipe().expect("pipe");
+    drop(reader); // closed before the command starts: its first write fails, deterministically
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_fmov"))
+        .args(["check", path_str(&out)])
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .expect("the fmov binary runs");
+    let err = stderr(&o);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(o.status.success(), "status {:?}: {err}", o.status);
+}
+
 #[test]
 fn synth_renders_a_textured_glb() {
     let dir = tempfile::tempdir().expect("tempdir");
