@@ -69,7 +69,9 @@ impl Grid {
         let mut f = [0f32; 3];
         for a in 0..3 {
             let u = ((x[a] + 1.0) * scale).clamp(0.0, (r - 1) as f32);
-            let i = (u.floor() as usize).min(r - 2);
+            // u >= 0 here, so truncation is the floor (and, unlike `floor`, needs no libm call on
+            // baseline x86-64).
+            let i = (u as usize).min(r - 2);
             base[a] = i;
             f[a] = u - i as f32;
         }
