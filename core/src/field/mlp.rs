@@ -237,19 +237,16 @@ impl Mlp {
             // dL/dW_oi = sum_j delta_oj x_ij, dL/db_o = sum_j delta_oj.
             for ((d_o, gw_o), gb_o) in delta.chunks_exact(stride).zip(gw.chunks_exact_mut(n_in)).zip(gb.iter_mut()) {
                 *gb_o += lanes_sum(d_o);
-                for (g, x_i) in gw_o.iter_mut().zip(x.chunks_exact(stride)) {
-                    *g += lanes_dot(d_o, x_i);
-                }
+                add_row_dots(gw_o, d_o, x, stride);
             }
             // dL/dx_i = sum_o W_oi delta_o, through the ReLU of the layer below (the input has none).
             let below = &mut s.delta_below[..n_in * stride];
             for (i, (dx_i, x_i)) in below.chunks_exact_mut(stride).zip(x.chunks_exact(stride)).enumerate() {
                 combine_rows(dx_i, 0.0, n_out, |o| w[o * n_in + i], |o| &delta[o * stride..(o + 1) * stride]);
                 if l > 0 {
-                    for (dx, &xk) in dx_i.iter_mut().zip(x_i) {
-                        if xk <= 0.0 {
-                            *dx = 0.0;
-                        }
+                    // A lane mask, not a branch per sample: dx where x > 0, else 0.
+                    for (dx, xk) in dx_i.as_chunks_mut::<LANES>().0.iter_mut().zip(x_i.as_chunks::<LANES>().0) {
+                        *dx = (f32x8::new(*dx) & f32x8::new(*xk).simd_gt(f32x8::ZERO)).to_array();
                     }
                 }
             }
@@ -311,15 +308,36 @@ fn lanes_sum(a: &[f32]) -> f32 {
     a.as_chunks::<LANES>().0.iter().fold(f32x8::ZERO, |s, x| s + f32x8::new(*x)).reduce_add()
 }
 
-/// Dot product of two feature rows (lengths multiples of `LANES`), `BLOCK` chains of partial sums.
+/// `g_i += d . x_i` for every feature row x_i of `x` (rows of `stride`, a multiple of `LANES`):
+/// `BLOCK` rows at a time, so each chunk of `d` is loaded once for them and their sums run as
+/// independent chains.
 #[inline]
-fn lanes_dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [f32x8::ZERO; BLOCK];
-    let (a, b) = (a.as_chunks::<LANES>().0, b.as_chunks::<LANES>().0);
-    for (k, (x, y)) in a.iter().zip(b).enumerate() {
-        acc[k % BLOCK] += f32x8::new(*x) * f32x8::new(*y);
+fn add_row_dots(g: &mut [f32], d: &[f32], x: &[f32], stride: usize) {
+    let mut i0 = 0;
+    while i0 + BLOCK <= g.len() {
+        add_block_dots::<BLOCK>(&mut g[i0..i0 + BLOCK], d, &x[i0 * stride..(i0 + BLOCK) * stride]);
+        i0 += BLOCK;
     }
-    acc.iter().fold(f32x8::ZERO, |s, a| s + *a).reduce_add()
+    for i in i0..g.len() {
+        add_block_dots::<1>(&mut g[i..=i], d, &x[i * stride..(i + 1) * stride]);
+    }
+}
+
+/// `add_row_dots` on `B` consecutive rows, their partial sums in registers.
+#[inline(always)]
+fn add_block_dots<const B: usize>(g: &mut [f32], d: &[f32], x: &[f32]) {
+    let d = d.as_chunks::<LANES>().0;
+    let rows: [&[[f32; LANES]]; B] = std::array::from_fn(|k| &x.as_chunks::<LANES>().0[k * d.len()..(k + 1) * d.len()]);
+    let mut acc = [f32x8::ZERO; B];
+    for (c, dc) in d.iter().enumerate() {
+        let dc = f32x8::new(*dc);
+        for (a, row) in acc.iter_mut().zip(&rows) {
+            *a += dc * f32x8::new(row[c]);
+        }
+    }
+    for (gk, a) in g.iter_mut().zip(acc) {
+        *gk += a.reduce_add();
+    }
 }
 
 /// Dot product with eight independent partial sums: a single running sum is a dependency chain
