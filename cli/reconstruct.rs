@@ -284,7 +284,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
     );
     if !held.is_empty() {
         eprintln!(
-            "{} frames had fewer than {} matches to the frames before them; their poses were carried on at constant velocity: {}",
+            "{} frames were trained with their poses held at constant velocity (fewer than {} matches to the frames before them, or a step that ran away): {}",
             held.len(),
             fmov_core::pose_free::MIN_MATCHES,
             ranges(&held)

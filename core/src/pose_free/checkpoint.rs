@@ -25,6 +25,9 @@ pub struct Progressive {
     pub samples: usize,
     pub anneal_steps: Option<usize>,
     pub poses: MlpPoses,
+    /// Groups trained again with their poses held after a frame was thrown (`fastest_step`).
+    #[serde(default)]
+    pub thrown: Vec<usize>,
 }
 
 impl Progressive {
@@ -40,6 +43,7 @@ impl Progressive {
             samples: 0,
             anneal_steps,
             poses,
+            thrown: Vec::new(),
         }
     }
 }

@@ -161,7 +161,8 @@ pub struct FrameReport {
     pub silhouette_iou: Option<f64>,
     pub pnp_inliers: Option<f64>,
     pub lost: bool,
-    /// Progressive training held its pose at constant velocity (few matches to the frames before).
+    /// Progressive training held its pose at constant velocity: few matches to the frames before,
+    /// or its group's first training threw a frame (a step several times the recent ones).
     pub held: bool,
 }
 
@@ -188,7 +189,7 @@ impl PoseFreeResult {
         self.frames.iter().filter(|f| f.lost).map(|f| f.frame).collect()
     }
 
-    /// The frames whose poses progressive training held at constant velocity (few matches).
+    /// The frames whose poses progressive training held at constant velocity (see `FrameReport`).
     pub fn held_frames(&self) -> Vec<usize> {
         self.frames.iter().filter(|f| f.held).map(|f| f.frame).collect()
     }
@@ -301,6 +302,7 @@ pub fn reconstruct_pose_free_resumable(
         mut samples,
         anneal_steps,
         poses,
+        mut thrown,
         ..
     } = state;
     trainer.use_pose_mlp(poses, (config.camera != CameraModel::Real).then(|| views.clone()));
@@ -309,8 +311,18 @@ pub fn reconstruct_pose_free_resumable(
     let mut last = StepStats::default();
     let mut last_save = Instant::now();
     let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
-    let held_groups = hold_poses(&groups, &pair_rays);
+    let mut held_groups = hold_poses(&groups, &pair_rays);
+    for &g in &thrown {
+        held_groups[g] = true;
+    }
     for (g, group) in groups.iter().enumerate().skip(next_group) {
+        // Where the group starts from: the motion so far, and the state to go back to if training
+        // throws a frame (below). A held group cannot: its poses do not move.
+        let tail: Vec<usize> = added[added.len().saturating_sub(RECENT_FRAMES)..].to_vec();
+        let typical = trainer.pose_mlp().map_or(0.0, |m| m.median_step(&tail));
+        let saved = (tail.len() >= 3 && !held_groups[g])
+            .then(|| Some((trainer.state(&fingerprint), trainer.pose_mlp()?.clone(), trainer.anneal_steps)))
+            .flatten();
         add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
         if g > 0 && config.register {
             let threshold = config.register_threshold_px / focal;
@@ -320,7 +332,7 @@ pub fn reconstruct_pose_free_resumable(
                 let seed = config.seed ^ f as u64;
                 let found =
                     register::register_frame(&trainer.fields, &pair_rays, f, &views[f], &trained, threshold, seed);
-                if let Some(r) = found
+                if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, &tail))
                     && let Some(m) = trainer.pose_mlp_mut()
                 {
                     m.add_frame_at(f, &r.pose, None);
@@ -331,6 +343,26 @@ pub fn reconstruct_pose_free_resumable(
         let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
         let block = GroupBlock { group, added: &added, steps, track: g > 0, hold: held_groups[g] };
         train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
+        if let Some((state, mlp, anneal)) = saved
+            && let Some((frame, degrees)) = trainer.pose_mlp().and_then(|m| fastest_step(m, &tail, group, typical))
+        {
+            progress(Progress::Warning(format!(
+                "frame {frame} turned {degrees:.0} degrees in one step (typical {:.1}): group trained again \
+                 with its poses held at constant velocity",
+                typical.to_degrees()
+            )));
+            trainer.rewind(state);
+            trainer.anneal_steps = anneal;
+            if let Some(m) = trainer.pose_mlp_mut() {
+                *m = mlp;
+            }
+            added.truncate(added.len() - group.len());
+            add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
+            held_groups[g] = true;
+            thrown.push(g);
+            let block = GroupBlock { group, added: &added, steps, track: false, hold: true };
+            train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
+        }
         if let Some(mlp) = trainer.pose_mlp() {
             let mut virtual_poses = vec![None; n];
             for &f in &added {
@@ -396,6 +428,7 @@ pub fn reconstruct_pose_free_resumable(
                 samples,
                 anneal_steps: trainer.anneal_steps,
                 poses: poses.clone(),
+                thrown: thrown.clone(),
             };
             checkpoint::save(path, &trainer.state(&fingerprint), &state)?;
             last_save = Instant::now();
@@ -658,6 +691,41 @@ fn run_block(
     Ok(())
 }
 
+/// A trained step faster than this many times the typical one, plus `JUMP_FLOOR_DEG`, throws the
+/// frame: a hand turns an object smoothly, and a step several times the recent ones is the
+/// optimisation running away (the mustard's first frames after its textureless base: 4 degrees a
+/// frame in the ground truth became 35 in one group, and every later frame followed).
+const JUMP_FACTOR: f64 = 3.0;
+const JUMP_FLOOR_DEG: f64 = 2.0;
+/// A registration may put a new frame this much further from constant velocity than the recent
+/// median step (the turn may speed up, slow down or reverse smoothly, not jump).
+const REGISTER_SLACK_DEG: f64 = 1.5;
+
+/// Whether `pose` (a registration of frame f, just added at constant velocity from `tail`) turns
+/// no further from constant velocity than the recent median step plus `REGISTER_SLACK_DEG`. A few
+/// matches near the edge of a region the shape has barely seen can agree on a wrong pose (on the
+/// mustard, 12 degrees from its predecessor where the ground truth turns 4).
+fn near_constant_velocity(mlp: &MlpPoses, f: usize, pose: &Isometry3<f64>, tail: &[usize]) -> bool {
+    if tail.len() < 3 {
+        return true; // too early to know the motion
+    }
+    let off = mlp.pose(f).rotation.angle_to(&pose.rotation);
+    off <= mlp.median_step(tail) + REGISTER_SLACK_DEG.to_radians()
+}
+
+/// The fastest turn per frame (frame, degrees) over the steps through `tail` then `group`, when it
+/// is more than `JUMP_FACTOR` times `typical` (radians per frame) plus `JUMP_FLOOR_DEG`.
+fn fastest_step(mlp: &MlpPoses, tail: &[usize], group: &[usize], typical: f64) -> Option<(usize, f64)> {
+    let frames: Vec<usize> = tail.iter().chain(group).copied().collect();
+    let limit = JUMP_FACTOR * typical + JUMP_FLOOR_DEG.to_radians();
+    frames
+        .windows(2)
+        .map(|w| (w[1], mlp.angle_between(w[0], w[1]).to_radians() / (w[1] as f64 - w[0] as f64).abs().max(1.0)))
+        .filter(|&(_, step)| step > limit)
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(f, step)| (f, step.to_degrees()))
+}
+
 /// Frames without a pose take their nearest neighbour's (they are not trained on, only carried).
 fn fill_missing(poses: &[Option<Isometry3<f64>>]) -> Vec<Isometry3<f64>> {
     (0..poses.len())
@@ -724,6 +792,50 @@ mod tests {
         use nalgebra::Vector3;
         let end = MatchEnds { dir_a: Vector3::z(), dir_b: Vector3::z(), norm_a: [0.0; 2], norm_b: [0.0; 2] };
         PairRays { a, b, points: vec![end; count] }
+    }
+
+    /// Poses turning about y by the given steps (degrees), frame after frame.
+    fn turning(steps: &[f64]) -> MlpPoses {
+        use nalgebra::UnitQuaternion;
+        let mut poses = MlpPoses::new(PoseMlpConfig::default(), vec![2.0; steps.len() + 2], 1e-3, 1);
+        poses.add_frame(0, &[], None);
+        for (f, step) in steps.iter().enumerate().map(|(i, s)| (i + 1, s)) {
+            let before = poses.pose(f - 1);
+            let turn = UnitQuaternion::from_euler_angles(0.0, step.to_radians(), 0.0);
+            poses.add_frame_at(f, &Isometry3::from_parts(before.translation, turn * before.rotation), None);
+        }
+        poses
+    }
+
+    #[test]
+    fn a_trained_step_several_times_the_typical_one_is_found() {
+        let smooth = turning(&[4.0, 4.2, 3.8, 4.1, 5.0]);
+        let typical = smooth.median_step(&[0, 1, 2, 3]);
+        assert!((typical.to_degrees() - 4.0).abs() < 0.01, "{}", typical.to_degrees());
+        assert_eq!(fastest_step(&smooth, &[0, 1, 2, 3], &[4, 5], typical), None);
+        // 35 degrees in one step (limit 3 x 4 + 2 = 14), and a dragged predecessor at 16 is not the fastest.
+        let thrown = turning(&[4.0, 4.2, 3.8, 16.0, 35.0]);
+        let (frame, degrees) = fastest_step(&thrown, &[0, 1, 2, 3], &[4, 5], typical).expect("a jump");
+        assert_eq!(frame, 5);
+        assert!((degrees - 35.0).abs() < 1e-6, "{degrees}");
+    }
+
+    #[test]
+    fn a_registration_far_from_constant_velocity_is_refused() {
+        use nalgebra::UnitQuaternion;
+        let mut poses = turning(&[4.0, 4.0, 4.0, 4.0]);
+        let tail = [0, 1, 2, 3, 4];
+        poses.add_frame(5, &tail, None);
+        let cv = poses.pose(5);
+        let off = |degrees: f64| {
+            let turn = UnitQuaternion::from_euler_angles(degrees.to_radians(), 0.0, 0.0);
+            Isometry3::from_parts(cv.translation, turn * cv.rotation)
+        };
+        // Allowed: the median step (4) plus 1.5 degrees.
+        assert!(near_constant_velocity(&poses, 5, &off(5.0), &tail));
+        assert!(!near_constant_velocity(&poses, 5, &off(6.0), &tail));
+        // Too early to know the motion: anything goes.
+        assert!(near_constant_velocity(&poses, 5, &off(30.0), &[3, 4]));
     }
 
     #[test]

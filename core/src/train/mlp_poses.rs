@@ -128,7 +128,7 @@ impl MlpPoses {
     }
 
     /// Median rotation (radians) per frame index between consecutive frames of `frames`.
-    fn median_step(&self, frames: &[usize]) -> f64 {
+    pub fn median_step(&self, frames: &[usize]) -> f64 {
         let rotations: Vec<UnitQuaternion<f64>> = frames.iter().map(|&f| self.pose(f).rotation).collect();
         let mut steps: Vec<f64> = frames
             .windows(2)

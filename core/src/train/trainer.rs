@@ -471,20 +471,26 @@ impl Trainer {
         }
     }
 
+    /// Goes back to `state` (taken with [`Trainer::state`] from this trainer): fields, optimisers,
+    /// step and occupancy; the data, frames, pool and poses stay as they are.
+    pub fn rewind(&mut self, state: super::checkpoint::TrainerState) {
+        let [sdf, colour, mlp, variance] = state.adam;
+        self.fields = state.fields;
+        self.adam_sdf = sdf;
+        self.adam_colour = colour;
+        self.adam_mlp = mlp;
+        self.adam_variance = variance;
+        self.step = state.step;
+        self.lr_scale = state.lr_scale;
+        self.rebuild_workers();
+        self.occupancy = Occupancy::from_bits(state.occupancy_cells, state.occupancy)
+            .unwrap_or_else(|| Occupancy::from_sdf(&self.fields.sdf, self.occupancy_band()));
+    }
+
     /// A trainer that continues from a checkpointed state.
     pub fn from_state(state: super::checkpoint::TrainerState, data: Arc<TrainData>, frames: Vec<RayFrame>) -> Self {
-        let mut t = Self::new(state.config, data, frames);
-        let [sdf, colour, mlp, variance] = state.adam;
-        t.fields = state.fields;
-        t.adam_sdf = sdf;
-        t.adam_colour = colour;
-        t.adam_mlp = mlp;
-        t.adam_variance = variance;
-        t.step = state.step;
-        t.lr_scale = state.lr_scale;
-        t.rebuild_workers();
-        t.occupancy = Occupancy::from_bits(state.occupancy_cells, state.occupancy)
-            .unwrap_or_else(|| Occupancy::from_sdf(&t.fields.sdf, t.occupancy_band()));
+        let mut t = Self::new(state.config.clone(), data, frames);
+        t.rewind(state);
         t
     }
 
