@@ -68,6 +68,12 @@ pub struct PoseFreeConfig {
     /// registered to the current shape, so the shape cannot bend to absorb their misalignment.
     pub track_steps: usize,
     pub newest_fraction: f32,
+    /// Frames whose group trained with its poses held stay there for the rest of progressive
+    /// training (the other frames' steps would otherwise move them through the shared Pose MLP).
+    /// Off by default: measured on one scan only (the 100-frame occluded mustard: RPE_r 5.2 -> 2.1
+    /// degrees, the flip across its textureless base gone), and an object with few matches
+    /// everywhere would then follow constant velocity alone.
+    pub pin_held: bool,
     pub pose_lr: f32,
     pub pose_mlp: PoseMlpConfig,
     /// The real-camera refinement (off: the "VC only" ablation).
@@ -130,6 +136,7 @@ impl Default for PoseFreeConfig {
             register: true,
             register_threshold_px: 4.0,
             newest_fraction: 0.8,
+            pin_held: false,
             pose_lr: 1e-3,
             pose_mlp: PoseMlpConfig::default(),
             refine: true,
@@ -343,6 +350,9 @@ pub fn reconstruct_pose_free_resumable(
         let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
         let block = GroupBlock { group, added: &added, steps, track: g > 0, hold: held_groups[g] };
         train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
+        if held_groups[g] {
+            pin(&mut trainer, config, group);
+        }
         if let Some((state, mlp, anneal)) = saved
             && let Some((frame, degrees)) = trainer.pose_mlp().and_then(|m| fastest_step(m, &tail, group, typical))
         {
@@ -362,6 +372,7 @@ pub fn reconstruct_pose_free_resumable(
             thrown.push(g);
             let block = GroupBlock { group, added: &added, steps, track: false, hold: true };
             train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
+            pin(&mut trainer, config, group);
         }
         if let Some(mlp) = trainer.pose_mlp() {
             let mut virtual_poses = vec![None; n];
@@ -587,6 +598,13 @@ struct GroupBlock<'a> {
     steps: usize,
     track: bool,
     hold: bool,
+}
+
+/// With `config.pin_held`, keeps a held group's poses where they are from now on.
+fn pin(trainer: &mut Trainer, config: &PoseFreeConfig, group: &[usize]) {
+    if let Some(m) = trainer.pose_mlp_mut().filter(|_| config.pin_held) {
+        group.iter().for_each(|&f| m.pin(f));
+    }
 }
 
 /// Adds the group's frames to the Pose MLP at constant velocity from the last frames trained.

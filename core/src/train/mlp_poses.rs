@@ -38,6 +38,11 @@ pub struct MlpPoses {
     pub added: Vec<bool>,
     /// No updates (while the shape is re-learned after a reset).
     pub frozen: bool,
+    /// Per frame (empty: none), whether its pose stays where it is while the network learns the
+    /// others: the network is shared, so a step for the other frames would move it too, and its
+    /// anchor takes that back.
+    #[serde(default)]
+    pinned: Vec<bool>,
 }
 
 /// The left Jacobian of SO(3): exp(r + dr) = exp(J_l(r) dr) exp(r) to first order.
@@ -70,6 +75,7 @@ impl MlpPoses {
             base,
             added: vec![false; frames],
             frozen: false,
+            pinned: Vec::new(),
         }
     }
 
@@ -167,14 +173,29 @@ impl MlpPoses {
         let mut grad = vec![0.0f32; self.net.params.len()];
         let mut s = PoseScratch::default();
         for (f, g) in pose_grad.iter().enumerate() {
-            if !self.added[f] || g.iter().all(|v| *v == 0.0) {
+            if !self.added[f] || self.is_pinned(f) || g.iter().all(|v| *v == 0.0) {
                 continue;
             }
             let o = self.net.forward(f, &mut s);
             let (dr, dd, doff) = self.output_gradient(f, &o, g);
             self.net.backward(&s, dr, dd, doff, &mut grad);
         }
+        let kept: Vec<(usize, Isometry3<f64>)> =
+            (0..self.frames()).filter(|&f| self.is_pinned(f)).map(|f| (f, self.pose(f))).collect();
         self.adam.update(&mut self.net.params, &grad, self.lr * lr_factor);
+        for (f, pose) in kept {
+            self.add_frame_at(f, &pose, None);
+        }
+    }
+
+    /// Keeps frame f's pose where it is from now on (see `pinned`).
+    pub fn pin(&mut self, f: usize) {
+        self.pinned.resize(self.frames(), false);
+        self.pinned[f] = true;
+    }
+
+    pub fn is_pinned(&self, f: usize) -> bool {
+        self.pinned.get(f).copied().unwrap_or(false)
     }
 
     /// From d loss / d (omega, v) at frame f's pose to d loss / d the network's outputs.
@@ -260,6 +281,27 @@ mod tests {
                 assert!((fd - an).abs() < 2e-3 * (1.0 + fd.abs()), "six_dof {six_dof}, param {k}: fd {fd} vs {an}");
             }
         }
+    }
+
+    #[test]
+    fn a_pinned_frame_keeps_its_pose_while_the_others_learn() {
+        let mut poses = MlpPoses::new(PoseMlpConfig::default(), vec![2.0; 4], 1e-2, 3);
+        poses.add_frame(0, &[], None);
+        poses.add_frame(1, &[0], None);
+        poses.add_frame(2, &[0, 1], None);
+        poses.pin(1);
+        let before: Vec<Isometry3<f64>> = (0..3).map(|f| poses.pose(f)).collect();
+        // Every frame asks to turn: the shared network moves, frame 1 must not.
+        let grad = vec![[0.3, -0.2, 0.1, 0.05, 0.0, -0.02]; 4];
+        for _ in 0..5 {
+            poses.apply_gradients(&grad, 1.0);
+        }
+        let moved = |f: usize| before[f].rotation.angle_to(&poses.pose(f).rotation);
+        assert!(moved(0) > 1e-3 && moved(2) > 1e-3, "{} {}", moved(0), moved(2));
+        assert!(moved(1) < 1e-9, "{}", moved(1));
+        let shift = (before[1].translation.vector - poses.pose(1).translation.vector).norm();
+        assert!(shift < 1e-9, "{shift}");
+        assert!(poses.is_pinned(1) && !poses.is_pinned(2) && !poses.is_pinned(7));
     }
 
     #[test]
