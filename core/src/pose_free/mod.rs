@@ -326,8 +326,9 @@ pub fn reconstruct_pose_free_resumable(
         // Where the group starts from: the motion so far, and the state to go back to if training
         // throws a frame (below). A held group cannot: its poses do not move.
         let tail: Vec<usize> = added[added.len().saturating_sub(RECENT_FRAMES)..].to_vec();
-        let typical = trainer.pose_mlp().map_or(0.0, |m| m.median_step(&tail));
-        let saved = (tail.len() >= 3 && !held_groups[g])
+        // The recent median step, once three frames tell the motion; both guards measure against it.
+        let typical = trainer.pose_mlp().filter(|_| tail.len() >= 3).map(|m| m.median_step(&tail));
+        let saved = (typical.is_some() && !held_groups[g])
             .then(|| Some((trainer.state(&fingerprint), trainer.pose_mlp()?.clone(), trainer.anneal_steps)))
             .flatten();
         add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
@@ -339,7 +340,7 @@ pub fn reconstruct_pose_free_resumable(
                 let seed = config.seed ^ f as u64;
                 let found =
                     register::register_frame(&trainer.fields, &pair_rays, f, &views[f], &trained, threshold, seed);
-                if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, &tail))
+                if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, typical))
                     && let Some(m) = trainer.pose_mlp_mut()
                 {
                     m.add_frame_at(f, &r.pose, None);
@@ -354,6 +355,7 @@ pub fn reconstruct_pose_free_resumable(
             pin(&mut trainer, config, group);
         }
         if let Some((state, mlp, anneal)) = saved
+            && let Some(typical) = typical
             && let Some((frame, degrees)) = trainer.pose_mlp().and_then(|m| fastest_step(m, &tail, group, typical))
         {
             progress(Progress::Warning(format!(
@@ -719,16 +721,13 @@ const JUMP_FLOOR_DEG: f64 = 2.0;
 /// median step (the turn may speed up, slow down or reverse smoothly, not jump).
 const REGISTER_SLACK_DEG: f64 = 1.5;
 
-/// Whether `pose` (a registration of frame f, just added at constant velocity from `tail`) turns
-/// no further from constant velocity than the recent median step plus `REGISTER_SLACK_DEG`. A few
+/// Whether `pose` (a registration of frame f, just added at constant velocity) turns no further
+/// from constant velocity than `typical` (the recent median step; None: too early to know the
+/// motion, anything goes) plus `REGISTER_SLACK_DEG`. A few
 /// matches near the edge of a region the shape has barely seen can agree on a wrong pose (on the
 /// mustard, 12 degrees from its predecessor where the ground truth turns 4).
-fn near_constant_velocity(mlp: &MlpPoses, f: usize, pose: &Isometry3<f64>, tail: &[usize]) -> bool {
-    if tail.len() < 3 {
-        return true; // too early to know the motion
-    }
-    let off = mlp.pose(f).rotation.angle_to(&pose.rotation);
-    off <= mlp.median_step(tail) + REGISTER_SLACK_DEG.to_radians()
+fn near_constant_velocity(mlp: &MlpPoses, f: usize, pose: &Isometry3<f64>, typical: Option<f64>) -> bool {
+    typical.is_none_or(|t| mlp.pose(f).rotation.angle_to(&pose.rotation) <= t + REGISTER_SLACK_DEG.to_radians())
 }
 
 /// The fastest turn per frame (frame, degrees) over the steps through `tail` then `group`, when it
@@ -850,10 +849,11 @@ mod tests {
             Isometry3::from_parts(cv.translation, turn * cv.rotation)
         };
         // Allowed: the median step (4) plus 1.5 degrees.
-        assert!(near_constant_velocity(&poses, 5, &off(5.0), &tail));
-        assert!(!near_constant_velocity(&poses, 5, &off(6.0), &tail));
+        let typical = Some(poses.median_step(&tail));
+        assert!(near_constant_velocity(&poses, 5, &off(5.0), typical));
+        assert!(!near_constant_velocity(&poses, 5, &off(6.0), typical));
         // Too early to know the motion: anything goes.
-        assert!(near_constant_velocity(&poses, 5, &off(30.0), &[3, 4]));
+        assert!(near_constant_velocity(&poses, 5, &off(30.0), None));
     }
 
     #[test]
