@@ -84,7 +84,7 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     }
     let virtual_poses: serde_json::Value = read_json(&out.join("virtual_poses.json"));
     assert_eq!(virtual_poses["frames"].as_array().map(Vec::len), Some(40));
-    // Measured (release): auc_ate 8.62, rpe_r 0.85 deg, hd_rmse 2.05 mm in 138 s.
+    // Measured (release, AMD EPYC): auc_ate 8.27, rpe_r 0.97 deg, hd_rmse 2.09 mm in 118 s.
     const AUC_MIN: f64 = 6.5;
     const RPE_R_MAX: f64 = 2.0;
     const HD_MAX: f64 = 5.0;

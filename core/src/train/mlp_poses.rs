@@ -38,11 +38,11 @@ pub struct MlpPoses {
     pub added: Vec<bool>,
     /// No updates (while the shape is re-learned after a reset).
     pub frozen: bool,
-    /// Per frame (empty: none), whether its pose stays where it is while the network learns the
-    /// others: the network is shared, so a step for the other frames would move it too, and its
-    /// anchor takes that back.
+    /// Per frame (empty: none), the pose it keeps while the network learns the others (the
+    /// network is shared, so a step for the other frames would move it too). Kept here rather than
+    /// re-anchored after every step: that cost two network passes per pinned frame and step.
     #[serde(default)]
-    pinned: Vec<bool>,
+    pins: Vec<Option<Isometry3<f64>>>,
 }
 
 /// The left Jacobian of SO(3): exp(r + dr) = exp(J_l(r) dr) exp(r) to first order.
@@ -75,7 +75,7 @@ impl MlpPoses {
             base,
             added: vec![false; frames],
             frozen: false,
-            pinned: Vec::new(),
+            pins: Vec::new(),
         }
     }
 
@@ -93,6 +93,9 @@ impl MlpPoses {
 
     /// Frame f's pose: object (normalised) -> ray camera.
     pub fn pose(&self, f: usize) -> Isometry3<f64> {
+        if let Some(Some(pinned)) = self.pins.get(f) {
+            return *pinned;
+        }
         let o = self.net.forward(f, &mut PoseScratch::default());
         self.compose(f, &o)
     }
@@ -149,6 +152,10 @@ impl MlpPoses {
     /// anchor takes up the difference from what the network predicts. With four DoF only the
     /// target's rotation and depth count (the centre stays on the axis).
     pub fn add_frame_at(&mut self, f: usize, target: &Isometry3<f64>, offset: Option<[f64; 2]>) {
+        // Moving a pinned frame unpins it: the anchor holds its pose again.
+        if let Some(pin) = self.pins.get_mut(f) {
+            *pin = None;
+        }
         let o = self.net.forward(f, &mut PoseScratch::default());
         let t = target.translation.vector;
         let offset = offset.unwrap_or([t.x / t.z, t.y / t.z]);
@@ -180,22 +187,20 @@ impl MlpPoses {
             let (dr, dd, doff) = self.output_gradient(f, &o, g);
             self.net.backward(&s, dr, dd, doff, &mut grad);
         }
-        let kept: Vec<(usize, Isometry3<f64>)> =
-            (0..self.frames()).filter(|&f| self.is_pinned(f)).map(|f| (f, self.pose(f))).collect();
         self.adam.update(&mut self.net.params, &grad, self.lr * lr_factor);
-        for (f, pose) in kept {
-            self.add_frame_at(f, &pose, None);
+    }
+
+    /// Keeps frame f's pose where it is from now on (see `pins`).
+    pub fn pin(&mut self, f: usize) {
+        if !self.is_pinned(f) {
+            let pose = self.pose(f);
+            self.pins.resize(self.frames(), None);
+            self.pins[f] = Some(pose);
         }
     }
 
-    /// Keeps frame f's pose where it is from now on (see `pinned`).
-    pub fn pin(&mut self, f: usize) {
-        self.pinned.resize(self.frames(), false);
-        self.pinned[f] = true;
-    }
-
     pub fn is_pinned(&self, f: usize) -> bool {
-        self.pinned.get(f).copied().unwrap_or(false)
+        self.pins.get(f).is_some_and(Option::is_some)
     }
 
     /// From d loss / d (omega, v) at frame f's pose to d loss / d the network's outputs.
