@@ -79,6 +79,8 @@ pub struct PoseFreeConfig {
     /// the shared Pose MLP lets every later group nudge every earlier frame, and those nudges add
     /// up (on the 100-frame occluded can, steps of 4 degrees became 16-30 long after they were
     /// trained, and the run lost track; with 20: AUC_ATE 6.6, RPE_r 1.5 degrees, HD_RMSE 2.2 mm).
+    /// Its cost: the 100-frame occluded mustard, which kept track to the end without it, loses its
+    /// frames after ~76 with it (README, pose-free figures).
     pub pin_after: usize,
     pub pose_lr: f32,
     pub pose_mlp: PoseMlpConfig,
