@@ -11,6 +11,7 @@ use fmov_core::masks::track::BuiltinTracker;
 use fmov_core::masks::{Click, Mask};
 use fmov_core::scan::Scan;
 use fmov_core::synth::SynthOptions;
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 /// A scan whose rendered masks are moved to `truth/`, leaving it without masks.
@@ -137,4 +138,85 @@ fn bad_clicks_are_refused_clearly() {
     assert!(err.to_string().contains("positive click"), "{err}");
     let err = masks_from_clicks(&scan, 7, &[neg_only], &seg, &tracker, &mut |_, _| {}, &none).expect_err("frame");
     assert!(err.to_string().contains("frame 7 does not exist"), "{err}");
+}
+
+/// The measurement on 100-frame occluded scans with a moving camera and on the Blender scan:
+/// one positive click on frame 0 (plus up to two negative ones), the per-frame IoU curve, the mean,
+/// the worst frame and the time per frame. Needs `../shared/data`; run it in a release build:
+/// `cargo test --release -p fmov-core --test masks -- --ignored --nocapture`. `FMOV_MASK_OBJECTS`
+/// (comma-separated; `blender` is the Blender scan) and `FMOV_MASK_SEED` (default 3) pick the scans,
+/// `FMOV_MASK_KEEP=DIR` keeps the masks made.
+#[test]
+#[ignore = "minutes; measures the README's mask table on the shared scans"]
+fn shared_scans_iou_table() {
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| {
+        "005_tomato_soup_can,006_mustard_bottle,009_gelatin_box,003_cracker_box,004_sugar_box,011_banana,blender".into()
+    });
+    let mut rows = Vec::new();
+    for name in objects.split(',') {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let source = if name == "blender" {
+            let src = shared.join("scans/006_mustard_blender");
+            for entry in ["camera.json", "frames", "gt", "masks"] {
+                copy_tree(&src.join(entry), &dir.path().join(entry));
+            }
+            Scan::open(dir.path()).expect("blender scan")
+        } else {
+            let mesh = fmov_core::mesh::TriMesh::load(&shared.join("ycb").join(name).join("mesh.obj")).expect("mesh");
+            let seed = std::env::var("FMOV_MASK_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
+            let options =
+                SynthOptions { frames: 100, seed, occluder: true, moving_camera: true, ..SynthOptions::default() };
+            fmov_core::synth::synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
+            Scan::open(dir.path()).expect("synthetic scan")
+        };
+        let truth: Vec<Mask> = (0..source.len())
+            .map(|i| Mask::from_grey(&source.load_mask(i).expect("mask").expect("ground-truth mask")))
+            .collect();
+        std::fs::remove_dir_all(source.root.join("masks")).expect("remove masks");
+        let scan = Scan::open(dir.path()).expect("reopen");
+        let clicks = user_clicks(&scan, 0, &truth[0], false);
+        let summary = masks_from_clicks(
+            &scan,
+            0,
+            &clicks,
+            &GraphCutSegmenter::default(),
+            &BuiltinTracker::default(),
+            &mut |_, _| {},
+            &AtomicBool::new(false),
+        )
+        .expect("masks");
+        let iou = ious(&scan, &truth);
+        let mean = iou.iter().sum::<f64>() / iou.len() as f64;
+        let worst = iou.iter().copied().fold(1.0, f64::min);
+        println!("{name}: clicks {clicks:?}");
+        println!("{name}: IoU per frame {:?}", iou.iter().map(|v| (v * 1000.0).round() / 1000.0).collect::<Vec<_>>());
+        if let Some(keep) = std::env::var_os("FMOV_MASK_KEEP") {
+            copy_tree(&scan.root.join("masks"), &PathBuf::from(keep).join(name));
+        }
+        rows.push(format!(
+            "| {name} | 1{} | {mean:.3} | {worst:.3} | {:.0} ms |",
+            match clicks.len() - 1 {
+                0 => String::new(),
+                n => format!(" + {n} negative"),
+            },
+            summary.seconds_per_frame * 1000.0
+        ));
+    }
+    println!("| scan | clicks | mean IoU | worst frame | per frame |\n|---|---|---|---|---|");
+    for r in rows {
+        println!("{r}");
+    }
+}
+
+fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
+    if from.is_dir() {
+        std::fs::create_dir_all(to).expect("mkdir");
+        for e in std::fs::read_dir(from).expect("list") {
+            let e = e.expect("entry");
+            copy_tree(&e.path(), &to.join(e.file_name()));
+        }
+    } else {
+        std::fs::copy(from, to).expect("copy");
+    }
 }

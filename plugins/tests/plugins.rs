@@ -164,7 +164,7 @@ fn the_propagator_carries_the_mask_as_its_model_moves_it() {
     // 64 x 64 into 32 x 32 (stretch): the model's 2-pixel shift is 4 frame pixels.
     let (from, from_mask) = square(64, 64, 16, 16, 24);
     let (to, to_mask) = square(64, 64, 20, 16, 24);
-    let reference = Reference { image: &from, mask: &from_mask };
+    let reference = Reference { image: &from, mask: &from_mask, clicks: &[] };
     let mask = prop.propagate(&from, &from_mask, &to, reference).expect("propagate");
     let (moved, stayed) = (mask.iou(&to_mask), mask.iou(&from_mask));
     assert!(moved > 0.9 && moved > stayed + 0.1, "iou with the moved square {moved}, with the old one {stayed}");

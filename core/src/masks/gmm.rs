@@ -19,6 +19,9 @@ pub struct Gmm {
     components: Vec<Component>,
 }
 
+/// Components a mixture has at most (more are asked for in vain).
+pub const MAX_COMPONENTS: usize = 16;
+
 /// Samples the model is fitted on, at most (drawn evenly from the input).
 const MAX_SAMPLES: usize = 20_000;
 
@@ -34,7 +37,7 @@ impl Gmm {
         }
         let stride = colours.len().div_ceil(MAX_SAMPLES).max(1);
         let x: Vec<Vector3<f64>> = colours.iter().step_by(stride).map(|c| to_vec(*c)).collect();
-        let k = k.clamp(1, x.len());
+        let k = k.clamp(1, x.len().min(MAX_COMPONENTS));
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         // k-means++ seeding.
         let mut means = vec![x[rng.random_range(0..x.len())]];
@@ -62,37 +65,40 @@ impl Gmm {
         let mut label = vec![0usize; x.len()];
         for _ in 0..5 {
             for (i, p) in x.iter().enumerate() {
-                label[i] = (0..means.len())
-                    .min_by(|&a, &b| (p - means[a]).norm_squared().total_cmp(&(p - means[b]).norm_squared()))
-                    .unwrap_or(0);
-            }
-            for (j, m) in means.iter_mut().enumerate() {
-                let (mut s, mut n) = (Vector3::zeros(), 0usize);
-                for (i, p) in x.iter().enumerate() {
-                    if label[i] == j {
-                        s += p;
-                        n += 1;
+                let mut best = (f64::INFINITY, 0);
+                for (j, m) in means.iter().enumerate() {
+                    let d = (p - m).norm_squared();
+                    if d < best.0 {
+                        best = (d, j);
                     }
                 }
+                label[i] = best.1;
+            }
+            let mut sums = vec![(Vector3::zeros(), 0usize); means.len()];
+            for (p, &l) in x.iter().zip(&label) {
+                sums[l].0 += p;
+                sums[l].1 += 1;
+            }
+            for (m, (s, n)) in means.iter_mut().zip(sums) {
                 if n > 0 {
                     *m = s / n as f64;
                 }
             }
         }
+        let mut scatter = vec![(Matrix3::zeros(), 0usize); means.len()];
+        for (p, &l) in x.iter().zip(&label) {
+            let d = p - means[l];
+            scatter[l].0 += d * d.transpose();
+            scatter[l].1 += 1;
+        }
         let mut components = Vec::new();
-        for (j, mean) in means.iter().enumerate() {
-            let members: Vec<&Vector3<f64>> = x.iter().zip(&label).filter(|(_, l)| **l == j).map(|(p, _)| p).collect();
-            if members.is_empty() {
+        for (mean, (cov, members)) in means.iter().zip(scatter) {
+            if members == 0 {
                 continue;
             }
-            let mut cov = Matrix3::zeros();
-            for p in &members {
-                let d = *p - mean;
-                cov += d * d.transpose();
-            }
             // Regularised: sensor noise and JPEG keep real colours from being exactly degenerate.
-            cov = cov / members.len() as f64 + Matrix3::identity() * 1e-4;
-            let weight = members.len() as f64 / x.len() as f64;
+            let cov = cov / members as f64 + Matrix3::identity() * 1e-4;
+            let weight = members as f64 / x.len() as f64;
             let Some(inv_cov) = cov.try_inverse() else { continue };
             let det = cov.determinant().max(1e-30);
             let log_norm = weight.ln() - 0.5 * ((2.0 * std::f64::consts::PI).powi(3) * det).ln();
@@ -104,14 +110,16 @@ impl Gmm {
     /// Log-likelihood of a colour under the mixture.
     pub fn log_likelihood(&self, c: [u8; 3]) -> f64 {
         let x = to_vec(c);
-        let terms: Vec<f64> = self
-            .components
-            .iter()
-            .map(|k| {
-                let d = x - k.mean;
-                k.log_norm - 0.5 * (d.transpose() * k.inv_cov * d)[0]
-            })
-            .collect();
+        let term = |k: &Component| {
+            let d = x - k.mean;
+            k.log_norm - 0.5 * (d.transpose() * k.inv_cov * d)[0]
+        };
+        // Called for every pixel of a cut: the terms stay on the stack.
+        let mut terms = [0.0f64; MAX_COMPONENTS];
+        for (t, k) in terms.iter_mut().zip(&self.components) {
+            *t = term(k);
+        }
+        let terms = &terms[..self.components.len()];
         let m = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         m + terms.iter().map(|t| (t - m).exp()).sum::<f64>().ln()
     }

@@ -27,7 +27,12 @@ struct Arc {
 pub struct Graph {
     /// Residual capacity from the source (> 0) or to the sink (< 0).
     terminal: Vec<f32>,
-    first_arc: Vec<Vec<u32>>,
+    /// The node each arc leaves (arcs come in sister pairs, so this is the sister's head).
+    tails: Vec<u32>,
+    /// Each node's arcs, in the order they were added: `adjacency[offsets[v]..offsets[v + 1]]`,
+    /// built by `max_flow` (one allocation, not one list per node).
+    offsets: Vec<u32>,
+    adjacency: Vec<u32>,
     arcs: Vec<Arc>,
     tree: Vec<Tree>,
     parent: Vec<u32>,
@@ -38,7 +43,7 @@ impl Graph {
     pub fn with_capacity(nodes: usize, edges: usize) -> Self {
         Self {
             terminal: Vec::with_capacity(nodes),
-            first_arc: Vec::with_capacity(nodes),
+            tails: Vec::with_capacity(2 * edges),
             arcs: Vec::with_capacity(2 * edges),
             ..Self::default()
         }
@@ -46,7 +51,6 @@ impl Graph {
 
     pub fn add_node(&mut self) -> usize {
         self.terminal.push(0.0);
-        self.first_arc.push(Vec::new());
         self.terminal.len() - 1
     }
 
@@ -71,12 +75,32 @@ impl Graph {
         let i = self.arcs.len() as u32;
         self.arcs.push(Arc { head: b as u32, sister: i + 1, residual: forward.max(0.0) });
         self.arcs.push(Arc { head: a as u32, sister: i, residual: backward.max(0.0) });
-        self.first_arc[a].push(i);
-        self.first_arc[b].push(i + 1);
+        self.tails.push(a as u32);
+        self.tails.push(b as u32);
+    }
+
+    /// Groups the arcs by the node they leave (a counting sort, stable in arc order).
+    fn build_adjacency(&mut self) {
+        let n = self.len();
+        let mut offsets = vec![0u32; n + 1];
+        for &t in &self.tails {
+            offsets[t as usize + 1] += 1;
+        }
+        for v in 0..n {
+            offsets[v + 1] += offsets[v];
+        }
+        let mut next = offsets.clone();
+        let mut adjacency = vec![0u32; self.tails.len()];
+        for (a, &t) in self.tails.iter().enumerate() {
+            adjacency[next[t as usize] as usize] = a as u32;
+            next[t as usize] += 1;
+        }
+        (self.offsets, self.adjacency) = (offsets, adjacency);
     }
 
     /// Computes the maximum flow (= minimum cut value).
     pub fn max_flow(&mut self) -> f64 {
+        self.build_adjacency();
         let n = self.len();
         self.tree = vec![Tree::Free; n];
         self.parent = vec![NONE; n];
@@ -101,8 +125,8 @@ impl Graph {
             }
             // Grow: find an arc from v's tree into the other tree.
             let mut meeting: Option<u32> = None;
-            for k in 0..self.first_arc[v].len() {
-                let a = self.first_arc[v][k] as usize;
+            for k in self.offsets[v] as usize..self.offsets[v + 1] as usize {
+                let a = self.adjacency[k] as usize;
                 let head = self.arcs[a].head as usize;
                 // Residual in the direction of the tree's flow: away from the source, towards the sink.
                 let cap = if self.tree[v] == Tree::Source {
@@ -236,8 +260,8 @@ impl Graph {
             let v = v as usize;
             let tree = self.tree[v];
             let mut new_parent = NONE;
-            for k in 0..self.first_arc[v].len() {
-                let a = self.first_arc[v][k] as usize;
+            for k in self.offsets[v] as usize..self.offsets[v + 1] as usize {
+                let a = self.adjacency[k] as usize;
                 let u = self.arcs[a].head as usize;
                 if self.tree[u] != tree || self.parent[u] == NONE {
                     continue;
@@ -258,8 +282,8 @@ impl Graph {
                 continue;
             }
             // Free v: its children become orphans, its tree neighbours may grow into it again.
-            for k in 0..self.first_arc[v].len() {
-                let a = self.first_arc[v][k] as usize;
+            for k in self.offsets[v] as usize..self.offsets[v + 1] as usize {
+                let a = self.adjacency[k] as usize;
                 let u = self.arcs[a].head as usize;
                 if self.tree[u] != tree {
                     continue;

@@ -166,15 +166,23 @@ pub fn masks_from_clicks(
         [(frame + 1..next_key).collect::<Vec<_>>(), (prev_key.map_or(0, |p| p + 1)..frame).rev().collect::<Vec<_>>()]
     {
         let (mut from_img, mut from_mask) = (image.clone(), mask.clone());
-        for i in range {
+        // The next frame is read on the other thread while this one is tracked.
+        let mut next = range.first().map(|&i| scan.load_frame(i));
+        for (k, &i) in range.iter().enumerate() {
             if cancel.load(Ordering::Relaxed) {
                 return Err(PropagateError::Cancelled {
                     backup: backup.clone().unwrap_or_else(|| scan.root.join("masks")),
                 });
             }
-            let to = scan.load_frame(i)?;
-            let reference = Reference { image: &image, mask: &mask };
-            let m = tracker.propagate(&from_img, &from_mask, &to, reference).map_err(err(i))?;
+            let Some(to) = next.take() else { break };
+            let to = to?;
+            let reference = Reference { image: &image, mask: &mask, clicks };
+            let (m, read) = rayon::join(
+                || tracker.propagate(&from_img, &from_mask, &to, reference),
+                || range.get(k + 1).map(|&j| scan.load_frame(j)),
+            );
+            next = read;
+            let m = m.map_err(err(i))?;
             write_mask(scan, i, &m)?;
             written.push(i);
             progress(written.len(), total);

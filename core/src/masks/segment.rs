@@ -9,6 +9,7 @@ use super::gmm::Gmm;
 use super::maxflow::Graph;
 use super::{Click, Mask, MaskError};
 use image::RgbImage;
+use rayon::prelude::*;
 
 /// Proposes a mask for one image.
 pub trait Segmenter: Send + Sync {
@@ -36,6 +37,11 @@ pub struct GraphCutConfig {
     pub prior_band: f32,
     /// Colour tolerance (8-bit levels) of the patch a negative click fixes to the background.
     pub negative_patch_colour: f32,
+    /// With models learned elsewhere (tracking): the lowest object log-likelihood a colour gets, so
+    /// that a colour neither model knows (a side of the object turning into view) is the object's
+    /// unless the background, learned from the frame itself, explains it. RGB in 0..1: a uniform
+    /// density over the colour cube is 0.
+    pub unknown_colour_floor: f64,
 }
 
 impl Default for GraphCutConfig {
@@ -48,6 +54,7 @@ impl Default for GraphCutConfig {
             seed_radius: 0.04,
             prior_band: 0.12,
             negative_patch_colour: 30.0,
+            unknown_colour_floor: -3.0,
         }
     }
 }
@@ -128,8 +135,10 @@ impl GraphCutSegmenter {
                 let (x0, y0, x1, y1) = p.bounding_box().unwrap_or((0, 0, w - 1, h - 1));
                 let bdiag = (((x1 - x0).pow(2) + (y1 - y0).pow(2)) as f32).sqrt();
                 let band = (cfg.prior_band * bdiag).max(6.0);
-                let inside = super::distance::distance_to(&p.data, w, h, false);
-                let outside = super::distance::distance_to(&p.data, w, h, true);
+                let (inside, outside) = rayon::join(
+                    || super::distance::distance_to(&p.data, w, h, false),
+                    || super::distance::distance_to(&p.data, w, h, true),
+                );
                 for i in 0..w * h {
                     if p.data[i] && outside[i] > band {
                         fixed[i] = Fixed::Object;
@@ -190,16 +199,10 @@ impl GraphCutSegmenter {
         }
         // A negative click says "this thing is not the object": the whole patch of its colour around
         // it (a fingertip, a strip of wall) is fixed to the background, not just the pixel.
-        let diag = ((w * w + h * h) as f32).sqrt();
         for &(x, y) in neg {
-            for i in similar_patch(
-                rgb,
-                w,
-                h,
-                (x as usize, y as usize),
-                cfg.negative_patch_colour,
-                2.0 * cfg.seed_radius * diag,
-            ) {
+            for i in
+                similar_patch(rgb, w, h, (x as usize, y as usize), cfg.negative_patch_colour, patch_radius(cfg, w, h))
+            {
                 if fixed[i] != Fixed::Object {
                     fixed[i] = Fixed::Background;
                 }
@@ -215,12 +218,12 @@ impl GraphCutSegmenter {
         if let Some((fg_model, bg_model)) = models {
             // Models learned elsewhere (the previous frame): one cut, no re-estimation, so that what the
             // prior got wrong (a finger now over the object) cannot leak into the object model.
-            let unary = Unary { fg: fg_model, bg: bg_model };
+            let unary = Unary { fg: fg_model, bg: bg_model, fg_floor: cfg.unknown_colour_floor };
             label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
         } else {
             for round in 0..cfg.rounds.max(1) {
                 let Some((fg_model, bg_model)) = fit_models(rgb, &label, cfg.components, round as u64) else { break };
-                let unary = Unary { fg: &fg_model, bg: &bg_model };
+                let unary = Unary { fg: &fg_model, bg: &bg_model, fg_floor: f64::NEG_INFINITY };
                 label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
             }
         }
@@ -236,8 +239,30 @@ impl GraphCutSegmenter {
     }
 }
 
-/// Pixels 4-connected to `start` whose colour is within `tolerance` (8-bit levels, Euclidean) of the
-/// start pixel's, no farther than `radius` from it.
+/// How far from a negative click the patch of its colour reaches.
+fn patch_radius(cfg: &GraphCutConfig, w: usize, h: usize) -> f32 {
+    2.0 * cfg.seed_radius * ((w * w + h * h) as f32).sqrt()
+}
+
+/// The colours of the patches the negative clicks on `image` mark as not the object (with the
+/// default configuration), for appearance models that remember them.
+pub fn negative_patches(image: &RgbImage, clicks: &[Click]) -> Vec<[u8; 3]> {
+    let cfg = GraphCutConfig::default();
+    let (w, h) = (image.width() as usize, image.height() as usize);
+    let rgb: Vec<[u8; 3]> = image.pixels().map(|p| p.0).collect();
+    clicks
+        .iter()
+        .filter(|c| !c.positive && c.x >= 0.0 && c.y >= 0.0 && (c.x as usize) < w && (c.y as usize) < h)
+        .flat_map(|c| {
+            similar_patch(&rgb, w, h, (c.x as usize, c.y as usize), cfg.negative_patch_colour, patch_radius(&cfg, w, h))
+        })
+        .map(|i| rgb[i])
+        .collect()
+}
+
+/// Pixels whose colour is within `tolerance` (8-bit levels, Euclidean) of the start pixel's, no
+/// farther than `radius` from it. Not only those connected to it: a click on one finger marks the
+/// fingers beside it too.
 fn similar_patch(
     rgb: &[[u8; 3]],
     w: usize,
@@ -249,12 +274,13 @@ fn similar_patch(
     let s = start.1 * w + start.0;
     let reference = rgb[s];
     let t2 = tolerance * tolerance;
-    let inside = super::distance::flood(w, h, &[s], |j| {
-        let (jx, jy) = ((j % w) as f32, (j / w) as f32);
-        let near = (jx - start.0 as f32).powi(2) + (jy - start.1 as f32).powi(2) <= radius * radius;
-        j == s || (near && colour_dist2(rgb[j], reference) <= t2)
-    });
-    (0..w * h).filter(|&i| inside[i]).collect()
+    (0..w * h)
+        .filter(|&j| {
+            let (jx, jy) = ((j % w) as f32, (j / w) as f32);
+            let near = (jx - start.0 as f32).powi(2) + (jy - start.1 as f32).powi(2) <= radius * radius;
+            j == s || (near && colour_dist2(rgb[j], reference) <= t2)
+        })
+        .collect()
 }
 
 /// Object and background colour models from a labelling.
@@ -302,6 +328,8 @@ fn contrast_beta(rgb: &[[u8; 3]], w: usize, (x0, y0, x1, y1): (usize, usize, usi
 struct Unary<'a> {
     fg: &'a Gmm,
     bg: &'a Gmm,
+    /// Lowest object log-likelihood: a colour neither model knows counts as the object's.
+    fg_floor: f64,
 }
 
 /// One graph cut over the region: returns the new labelling (outside the region and on fixed pixels
@@ -324,28 +352,41 @@ fn cut(
         g.add_node();
     }
     let node = |x: usize, y: usize| (y - y0) * rw + (x - x0);
-    for y in y0..=y1 {
-        for x in x0..=x1 {
+    // The terms, computed on both threads (the mixtures' log-likelihoods and the edge weights are
+    // most of the cut's time): per node its source and sink capacities and its right and down edges.
+    let terms: Vec<([f32; 2], [f32; 2])> = (0..rw * rh)
+        .into_par_iter()
+        .with_min_len(rw)
+        .map(|n| {
+            let (x, y) = (x0 + n % rw, y0 + n / rw);
             let i = y * w + x;
-            let n = node(x, y);
-            match fixed[i] {
-                Fixed::Object => g.add_terminal(n, HARD, 0.0),
-                Fixed::Background => g.add_terminal(n, 0.0, HARD),
+            let tlink = match fixed[i] {
+                Fixed::Object => [HARD, 0.0],
+                Fixed::Background => [0.0, HARD],
                 Fixed::Free => {
                     // Source = object: cutting the source link means "background" and costs -log p_bg.
                     let cost_bg = (-unary.bg.log_likelihood(rgb[i])) as f32;
-                    let cost_fg = (-unary.fg.log_likelihood(rgb[i])) as f32;
+                    let cost_fg = (-unary.fg.log_likelihood(rgb[i]).max(unary.fg_floor)) as f32;
                     let m = cost_bg.min(cost_fg);
-                    g.add_terminal(n, cost_bg - m, cost_fg - m);
+                    [cost_bg - m, cost_fg - m]
                 }
+            };
+            let edge = |j: usize| gamma * (-beta * colour_dist2(rgb[i], rgb[j])).exp();
+            let right = if x < x1 { edge(i + 1) } else { 0.0 };
+            let down = if y < y1 { edge(i + w) } else { 0.0 };
+            (tlink, [right, down])
+        })
+        .collect();
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let n = node(x, y);
+            let ([source, sink], [right, down]) = terms[n];
+            g.add_terminal(n, source, sink);
+            if x < x1 {
+                g.add_edge(n, node(x + 1, y), right, right);
             }
-            for (dx, dy) in [(1usize, 0usize), (0, 1)] {
-                let (nx, ny) = (x + dx, y + dy);
-                if nx > x1 || ny > y1 {
-                    continue;
-                }
-                let c = gamma * (-beta * colour_dist2(rgb[i], rgb[ny * w + nx])).exp();
-                g.add_edge(n, node(nx, ny), c, c);
+            if y < y1 {
+                g.add_edge(n, node(x, y + 1), down, down);
             }
         }
     }
