@@ -244,17 +244,16 @@ fn patch_radius(cfg: &GraphCutConfig, w: usize, h: usize) -> f32 {
     2.0 * cfg.seed_radius * ((w * w + h * h) as f32).sqrt()
 }
 
-/// The colours of the patches the negative clicks on `image` mark as not the object (with the
-/// default configuration), for appearance models that remember them.
-pub fn negative_patches(image: &RgbImage, clicks: &[Click]) -> Vec<[u8; 3]> {
-    let cfg = GraphCutConfig::default();
+/// The colours of the patches the negative clicks on `image` mark as not the object, for
+/// appearance models that remember them.
+pub fn negative_patches(image: &RgbImage, clicks: &[Click], cfg: &GraphCutConfig) -> Vec<[u8; 3]> {
     let (w, h) = (image.width() as usize, image.height() as usize);
     let rgb: Vec<[u8; 3]> = image.pixels().map(|p| p.0).collect();
     clicks
         .iter()
         .filter(|c| !c.positive && c.x >= 0.0 && c.y >= 0.0 && (c.x as usize) < w && (c.y as usize) < h)
         .flat_map(|c| {
-            similar_patch(&rgb, w, h, (c.x as usize, c.y as usize), cfg.negative_patch_colour, patch_radius(&cfg, w, h))
+            similar_patch(&rgb, w, h, (c.x as usize, c.y as usize), cfg.negative_patch_colour, patch_radius(cfg, w, h))
         })
         .map(|i| rgb[i])
         .collect()

@@ -212,11 +212,11 @@ struct KeyframeColours {
 }
 
 impl KeyframeColours {
-    fn of(reference: Reference) -> Self {
+    fn of(reference: Reference, config: &GraphCutConfig) -> Self {
         Self {
             object: interior(reference.image, reference.mask, 1.5),
             around: surroundings(reference.image, reference.mask).unwrap_or_default(),
-            marked: super::segment::negative_patches(reference.image, reference.clicks),
+            marked: super::segment::negative_patches(reference.image, reference.clicks, config),
         }
     }
 }
@@ -365,7 +365,7 @@ impl BuiltinTracker {
         {
             return m.colours.clone();
         }
-        let colours = Arc::new(KeyframeColours::of(reference));
+        let colours = Arc::new(KeyframeColours::of(reference, &self.segmenter.config));
         *memory = Some(Remembered {
             image: reference.image.clone(),
             mask: reference.mask.clone(),
