@@ -273,7 +273,12 @@ fn similar_patch(
     let s = start.1 * w + start.0;
     let reference = rgb[s];
     let t2 = tolerance * tolerance;
-    (0..w * h)
+    // Only the square around the disc can be in it (in row-major order, as over the whole image).
+    let r = radius.max(0.0).ceil() as usize;
+    let (x0, y0) = (start.0.saturating_sub(r), start.1.saturating_sub(r));
+    let (x1, y1) = ((start.0 + r).min(w - 1), (start.1 + r).min(h - 1));
+    (y0..=y1)
+        .flat_map(|y| (x0..=x1).map(move |x| y * w + x))
         .filter(|&j| {
             let (jx, jy) = ((j % w) as f32, (j / w) as f32);
             let near = (jx - start.0 as f32).powi(2) + (jy - start.1 as f32).powi(2) <= radius * radius;
