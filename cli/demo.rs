@@ -11,7 +11,7 @@ pub struct Args {
     #[arg(long)]
     scan: Option<PathBuf>,
     /// Output folder.
-    #[arg(long, default_value = "fmov-demo-output")]
+    #[arg(long, default_value = DEFAULT_OUT)]
     out: PathBuf,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -22,8 +22,22 @@ pub struct Args {
     pose_free: bool,
 }
 
+/// The command line's defaults (what `fmov demo` with no options does).
+impl Default for Args {
+    fn default() -> Self {
+        Args { scan: None, out: PathBuf::from(DEFAULT_OUT), threads: None, pose_free: false }
+    }
+}
+
+const DEFAULT_OUT: &str = "fmov-demo-output";
+
+/// The bundled demo scan (`assets/demo_scan` in the source tree).
+pub fn demo_scan() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/demo_scan")
+}
+
 pub fn run(args: &Args) -> Result<ExitCode> {
-    let scan = args.scan.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/demo_scan"));
+    let scan = args.scan.clone().unwrap_or_else(demo_scan);
     if !scan.is_dir() {
         bail!("{}: the demo scan is not there; pass --scan with a scan folder", scan.display());
     }

@@ -1,4 +1,5 @@
-//! `fmov`: the headless engine's command line. It depends on `fmov-core` only (no GUI crates).
+//! `fmov`: the engine's command line. Every command but `studio` is headless; the studio comes in
+//! through the `studio` feature (default), and `--no-default-features` builds a binary with no GUI crates.
 
 /// `println!` for the commands' output. A reader that has gone away (`fmov eval ... | head`) ends the
 /// program quietly (status 0), as Unix tools do, instead of the panic `println!` gives.
@@ -23,6 +24,7 @@ mod outputs;
 mod plugins;
 mod pose_free;
 mod reconstruct;
+mod studio;
 mod synth;
 
 use clap::{Parser, Subcommand};
@@ -35,12 +37,15 @@ use std::process::ExitCode;
     about = "Free-moving object reconstruction and pose estimation from monocular RGB video"
 )]
 struct Cli {
+    /// With no command: the studio on the bundled demo scan (the headless demo where there is no display).
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Open the desktop studio on a scan folder (default: the bundled demo scan).
+    Studio(studio::Args),
     /// Reconstruct the bundled demo scan and print its metrics.
     Demo(demo::Args),
     /// Validate a scan folder and print its summary; exits non-zero with the reason when invalid.
@@ -74,7 +79,11 @@ fn stdout_failed(e: &std::io::Error) -> ! {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
+    let Some(command) = cli.command else {
+        return finish(studio::run_default());
+    };
+    let result = match command {
+        Command::Studio(args) => studio::run(&args),
         Command::Check(args) => check::run(&args),
         Command::Demo(args) => demo::run(&args),
         Command::Synth(args) => synth::run(&args),
@@ -86,6 +95,10 @@ fn main() -> ExitCode {
         Command::Export(args) => export::run(&args),
         Command::Import(args) => import::run(&args),
     };
+    finish(result)
+}
+
+fn finish(result: anyhow::Result<ExitCode>) -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {

@@ -109,7 +109,8 @@ pub fn run_and_write(
         (true, None) => Some(load_or_match(scan, config.match_interval, out, false)?),
     };
     let matches = if config.match_loss { matches.or(loaded.as_ref()) } else { None };
-    // Progressive training checkpoints here; a cancelled or killed run resumes when run again.
+    // Progressive training and the global refinement checkpoint here; a cancelled or killed run
+    // resumes when run again.
     let checkpoint = out.join(POSE_FREE_CHECKPOINT);
     let result = reconstruct_pose_free_resumable(scan, config, matches, Some(&checkpoint), on_progress, cancel)?;
     // Frames that lost track would paint the texture with the wrong surface: project only the others.

@@ -59,6 +59,22 @@ fn broken_checkpoints_are_reported() {
     assert!(checkpoint::load(&path).is_err());
 }
 
+/// Pose-free training small enough for a test: few rays and steps, a checkpoint after every group.
+fn tiny_pose_free() -> fmov_core::pose_free::PoseFreeConfig {
+    let base = fmov_core::pose_free::PoseFreeConfig::default();
+    fmov_core::pose_free::PoseFreeConfig {
+        train: TrainConfig { rays_per_step: 192, ..base.train.clone() },
+        match_loss: false,
+        group_size: 2,
+        first_steps: 30,
+        steps_per_group: 8,
+        recovery_steps: 10,
+        final_steps: 10,
+        checkpoint_every_s: 0.0,
+        ..base
+    }
+}
+
 /// Pose-free progressive training stopped between groups (cancelled, as a kill would stop it after
 /// its last checkpoint) and run again continues from its checkpoint, across a shape reset, and ends
 /// exactly where the uninterrupted run ends.
@@ -72,22 +88,13 @@ fn pose_free_training_resumes_where_it_stopped() {
         "005_tomato_soup_can",
         &SynthOptions { frames: 12, seed: 4, width: 160, height: 120, focal: 154.0, ..Default::default() },
     );
-    let base = PoseFreeConfig::default();
     let config = PoseFreeConfig {
-        train: TrainConfig { rays_per_step: 192, ..base.train.clone() },
-        match_loss: false,
-        group_size: 2,
-        first_steps: 30,
-        steps_per_group: 8,
-        recovery_steps: 10,
-        final_steps: 10,
         consolidate_every: 2,
         consolidate_steps: 6,
         // The synthetic object turns ~4 degrees a frame: a reset falls after the checkpoint.
         reset_degrees: 30.0,
         refine: false,
-        checkpoint_every_s: 0.0,
-        ..base
+        ..tiny_pose_free()
     };
     let never = AtomicBool::new(false);
     let straight = reconstruct_pose_free_resumable(&scan, &config, None, None, &mut |_| {}, &never).expect("straight");
@@ -142,4 +149,70 @@ fn pose_free_training_resumes_where_it_stopped() {
     let _ = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut stop, &cancel);
     let (_, warnings) = run_again(&PoseFreeConfig { steps_per_group: 9, ..config.clone() });
     assert!(warnings.iter().any(|w| w.contains("other settings or data")), "{warnings:?}");
+}
+
+/// A pose-free run stopped during the global refinement (after progressive training and EPnP) and
+/// run again continues the refinement from its checkpoint, without training progressively again, and
+/// ends with exactly the poses and mesh of the uninterrupted run.
+#[test]
+fn pose_free_refinement_resumes_where_it_stopped() {
+    use fmov_core::pose_free::{PoseFreeConfig, reconstruct_pose_free_resumable};
+    use fmov_core::reconstruct::{Progress, ReconstructError};
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let (dir, scan) = synthetic_scan(
+        "005_tomato_soup_can",
+        &SynthOptions { frames: 8, seed: 5, width: 160, height: 120, focal: 154.0, ..Default::default() },
+    );
+    let base = tiny_pose_free();
+    let config = PoseFreeConfig {
+        refine_train: TrainConfig { rays_per_step: 192, steps: 24, ..base.refine_train.clone() },
+        ..base
+    };
+    let never = AtomicBool::new(false);
+    let straight = reconstruct_pose_free_resumable(&scan, &config, None, None, &mut |_| {}, &never).expect("straight");
+
+    let path = dir.path().join("checkpoint_pose_free.bin");
+    let cancel = AtomicBool::new(false);
+    let mut refining = false;
+    let mut refine_steps = 0;
+    let mut stop = |p: Progress| match p {
+        Progress::Phase(phase) => refining = phase == "global refinement",
+        Progress::Step(_) if refining => {
+            refine_steps += 1;
+            if refine_steps == 10 {
+                cancel.store(true, Ordering::Relaxed);
+            }
+        }
+        _ => {}
+    };
+    let first = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut stop, &cancel);
+    assert!(matches!(first, Err(ReconstructError::Cancelled { .. })), "{first:?}");
+    assert_eq!(refine_steps, 10, "the run did not stop in the refinement");
+
+    let mut phases = Vec::new();
+    let mut warnings = Vec::new();
+    let mut steps = 0;
+    let mut collect = |p: Progress| match p {
+        Progress::Phase(phase) => phases.push(phase),
+        Progress::Warning(w) => warnings.push(w),
+        Progress::Step(_) => steps += 1,
+        _ => {}
+    };
+    let resumed = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut collect, &never)
+        .expect("a run to the end");
+    assert!(warnings.iter().any(|w| w.starts_with("resuming the global refinement")), "{warnings:?}");
+    assert!(!phases.contains(&"progressive training"), "trained progressively again: {phases:?}");
+    assert!(!warnings.iter().any(|w| w.starts_with("resuming progressive")), "{warnings:?}");
+    assert_eq!(steps, 24 - 10, "the resumed refinement's steps");
+    assert_eq!(resumed.poses, straight.poses, "the resumed run ends elsewhere");
+    assert_eq!(resumed.mesh.positions, straight.mesh.positions);
+    assert_eq!(resumed.resets, straight.resets);
+    assert_eq!(resumed.virtual_frames.len(), straight.virtual_frames.len());
+    for (a, b) in resumed.virtual_frames.iter().zip(&straight.virtual_frames) {
+        assert_eq!(a.pose, b.pose, "frame {}", a.frame);
+    }
+    let (a, b) = (resumed.frames.iter().map(|f| f.pnp_inliers), straight.frames.iter().map(|f| f.pnp_inliers));
+    assert!(a.eq(b), "EPnP's inliers were not carried over");
+    assert!(!path.is_file(), "a finished run removes its checkpoint");
 }

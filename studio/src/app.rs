@@ -34,6 +34,9 @@ pub struct StudioApp {
     states: Vec<FrameState>,
     job: Option<Job>,
     progress: Option<(usize, usize)>,
+    /// Steps already done when this phase's progress began (a run resumed from a checkpoint): the
+    /// ETA counts only the steps this run has timed.
+    progress_from: usize,
     phase: String,
     phase_started: std::time::Instant,
     thumbnails: Vec<Option<egui::TextureHandle>>,
@@ -91,6 +94,7 @@ impl StudioApp {
             job: None,
             progress: None,
             phase: String::new(),
+            progress_from: 0,
             phase_started: std::time::Instant::now(),
             thumbnails: Vec::new(),
             losses: Vec::new(),
@@ -414,7 +418,13 @@ impl StudioApp {
         let mut open_after = None;
         for event in events {
             match event {
-                Event::Progress { done, total } => self.progress = Some((done, total)),
+                Event::Progress { done, total } => {
+                    if self.progress.is_none() {
+                        self.progress_from = done.saturating_sub(1);
+                        self.phase_started = std::time::Instant::now();
+                    }
+                    self.progress = Some((done, total));
+                }
                 Event::Phase(p) => {
                     self.phase = p;
                     self.progress = None;
@@ -644,7 +654,8 @@ impl StudioApp {
             match self.progress {
                 Some((done, total)) if total > 0 => {
                     ui.add(egui::ProgressBar::new(done as f32 / total as f32).text(format!("{done} / {total}")));
-                    let eta = elapsed / done.max(1) as f64 * total.saturating_sub(done) as f64;
+                    let timed = done.saturating_sub(self.progress_from).max(1);
+                    let eta = elapsed / timed as f64 * total.saturating_sub(done) as f64;
                     ui.label(format!("{elapsed:.0} s, about {eta:.0} s left"));
                 }
                 Some((step, _)) => {

@@ -236,14 +236,25 @@ fn run_reconstruction(
     controls: &Controls,
 ) -> anyhow::Result<Meshed> {
     let cancel = &*controls.cancel;
-    // Known-pose training has a fixed number of steps: report them as progress (for the ETA).
+    // Known-pose training and the global refinement have a fixed number of steps: report them as
+    // progress (for the ETA). Progressive training reports frames added instead.
     let total_steps = match request.mode {
         Mode::KnownPoses => Some(if request.steps > 0 { request.steps } else { Preset::Fast.config().steps }),
         Mode::PoseFree => None,
     };
+    let mut pose_free_config = Preset::Fast.pose_free_config();
+    if request.steps > 0 {
+        pose_free_config.steps_per_group = request.steps;
+    }
+    let refine_steps = pose_free_config.refine_train.steps;
+    let mut refining = false;
     let mut progress = |p: Progress| {
         controls.wait_while_paused();
-        if let (Progress::Step(s), Some(total)) = (&p, total_steps) {
+        if let Progress::Phase(name) = &p {
+            refining = *name == "global refinement";
+        }
+        let total = if refining { Some(refine_steps) } else { total_steps };
+        if let (Progress::Step(s), Some(total)) = (&p, total) {
             let _ = tx.send(Event::Progress { done: s.step + 1, total });
         }
         let _ = tx.send(match p {
@@ -268,10 +279,7 @@ fn run_reconstruction(
             (r.mesh, r.poses)
         }
         Mode::PoseFree => {
-            let mut config = Preset::Fast.pose_free_config();
-            if request.steps > 0 {
-                config.steps_per_group = request.steps;
-            }
+            let config = pose_free_config;
             let matches = load_or_match(scan, config.match_interval, tx, cancel)?;
             let checkpoint = folder.join(POSE_FREE_CHECKPOINT);
             let r = reconstruct_pose_free_resumable(

@@ -3,10 +3,14 @@
 //! `path.json`, what the pose-free loop adds (the Pose MLP with its anchors and optimiser, the frames
 //! added, the resets). The two are tied by the trainer's step; a pair that does not match, or was made
 //! with other settings or data, is ignored with a warning and training starts afresh.
+//! Once the global refinement has begun, the trainer's checkpoint is the refinement's and the sidecar
+//! carries what progressive training and EPnP ended with (`Progressive::refinement`).
 
+use super::to_real::RealPose;
 use crate::reconstruct::ReconstructError;
 use crate::train::checkpoint::{self, TrainerState};
 use crate::train::mlp_poses::MlpPoses;
+use crate::train::trainer::{PoseRefinement, StepStats};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -28,6 +32,24 @@ pub struct Progressive {
     /// Groups trained again with their poses held after a frame was thrown (`fastest_step`).
     #[serde(default)]
     pub thrown: Vec<usize>,
+    /// Set once the global refinement has begun: progressive training is over (`poses` is its final
+    /// Pose MLP) and the trainer checkpoint is the refinement's.
+    #[serde(default)]
+    pub refinement: Option<Refinement>,
+}
+
+/// The global refinement under way, and what the phases before it ended with.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Refinement {
+    /// Refinement steps done.
+    pub done: usize,
+    pub poses: PoseRefinement,
+    /// EPnP's real-camera poses, per frame.
+    pub real: Vec<Option<RealPose>>,
+    pub last: StepStats,
+    /// Wall seconds of progressive training and of virtual -> real, for the report.
+    pub progressive_s: f64,
+    pub to_real_s: f64,
 }
 
 impl Progressive {
@@ -44,6 +66,7 @@ impl Progressive {
             anneal_steps,
             poses,
             thrown: Vec::new(),
+            refinement: None,
         }
     }
 }

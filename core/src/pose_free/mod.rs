@@ -280,7 +280,6 @@ pub fn reconstruct_pose_free_resumable(
     phases.push(PhaseTime { phase: "loading", wall_s: t0.elapsed().as_secs_f64() });
 
     // Progressive training in the ray cameras.
-    progress(Progress::Phase("progressive training"));
     let t1 = Instant::now();
     let six_dof = config.six_dof || config.camera == CameraModel::Real;
     let mlp_config = PoseMlpConfig { six_dof, ..config.pose_mlp };
@@ -297,11 +296,14 @@ pub fn reconstruct_pose_free_resumable(
     };
     let (mut trainer, state) = match resume {
         Some((trainer_state, state)) => {
-            progress(Progress::Warning(format!(
-                "resuming progressive training from its checkpoint: {} frames added, step {}",
-                state.added.len(),
-                state.step
-            )));
+            // (A checkpoint of the refinement says so below.)
+            if state.refinement.is_none() {
+                progress(Progress::Warning(format!(
+                    "resuming progressive training from its checkpoint: {} frames added, step {}",
+                    state.added.len(),
+                    state.step
+                )));
+            }
             (Trainer::from_state(trainer_state, data.clone(), identity_frames.clone()), state)
         }
         None => {
@@ -319,181 +321,213 @@ pub fn reconstruct_pose_free_resumable(
         anneal_steps,
         poses,
         mut thrown,
+        refinement: resumed,
         ..
     } = state;
-    trainer.use_pose_mlp(poses, (config.camera != CameraModel::Real).then(|| views.clone()));
-    trainer.set_matches(pair_rays.clone());
-    trainer.anneal_steps = anneal_steps;
-    let mut last = StepStats::default();
+    let mut last = resumed.as_ref().map_or_else(StepStats::default, |r| r.last);
     let mut last_save = Instant::now();
     let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
     let mut held_groups = hold_poses(&groups, &pair_rays);
     for &g in &thrown {
         held_groups[g] = true;
     }
-    for (g, group) in groups.iter().enumerate().skip(next_group) {
-        // Where the group starts from: the motion so far, and the state to go back to if training
-        // throws a frame (below). A held group cannot: its poses do not move.
-        let tail: Vec<usize> = added[added.len().saturating_sub(RECENT_FRAMES)..].to_vec();
-        // The recent median step, once three frames tell the motion; both guards measure against it.
-        let typical = trainer.pose_mlp().filter(|_| tail.len() >= 3).map(|m| m.median_step(&tail));
-        let saved = (typical.is_some() && !held_groups[g])
-            .then(|| Some((trainer.state(&fingerprint), trainer.pose_mlp()?.clone(), trainer.anneal_steps)))
-            .flatten();
-        add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
-        if g > 0 && config.register {
-            let threshold = config.register_threshold_px / focal;
-            for &f in group {
-                let Some(mlp) = trainer.pose_mlp() else { break };
-                let trained = |j: usize| (mlp.added[j] && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
-                let seed = config.seed ^ f as u64;
-                let found =
-                    register::register_frame(&trainer.fields, &pair_rays, f, &views[f], &trained, threshold, seed);
-                if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, typical))
-                    && let Some(m) = trainer.pose_mlp_mut()
+    // Progressive training and EPnP, unless the checkpoint found is of the refinement after them
+    // (its trainer is then the refinement's, `refine_done` its steps done).
+    let (mlp, real, progressive_s, to_real_s, refine_done) = match resumed {
+        Some(r) => {
+            progress(Progress::Warning(format!(
+                "resuming the global refinement from its checkpoint: step {} of {}",
+                r.done, trainer.config.steps
+            )));
+            trainer.resume_pose_refinement(r.poses);
+            (poses, r.real, r.progressive_s, r.to_real_s, Some(r.done))
+        }
+        None => {
+            progress(Progress::Phase("progressive training"));
+            trainer.use_pose_mlp(poses, (config.camera != CameraModel::Real).then(|| views.clone()));
+            trainer.set_matches(pair_rays.clone());
+            trainer.anneal_steps = anneal_steps;
+            for (g, group) in groups.iter().enumerate().skip(next_group) {
+                // Where the group starts from: the motion so far, and the state to go back to if training
+                // throws a frame (below). A held group cannot: its poses do not move.
+                let tail: Vec<usize> = added[added.len().saturating_sub(RECENT_FRAMES)..].to_vec();
+                // The recent median step, once three frames tell the motion; both guards measure against it.
+                let typical = trainer.pose_mlp().filter(|_| tail.len() >= 3).map(|m| m.median_step(&tail));
+                let saved = (typical.is_some() && !held_groups[g])
+                    .then(|| Some((trainer.state(&fingerprint), trainer.pose_mlp()?.clone(), trainer.anneal_steps)))
+                    .flatten();
+                add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
+                if g > 0 && config.register {
+                    let threshold = config.register_threshold_px / focal;
+                    for &f in group {
+                        let Some(mlp) = trainer.pose_mlp() else { break };
+                        let trained = |j: usize| (mlp.added[j] && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
+                        let seed = config.seed ^ f as u64;
+                        let found = register::register_frame(
+                            &trainer.fields,
+                            &pair_rays,
+                            f,
+                            &views[f],
+                            &trained,
+                            threshold,
+                            seed,
+                        );
+                        if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, typical))
+                            && let Some(m) = trainer.pose_mlp_mut()
+                        {
+                            m.add_frame_at(f, &r.pose, None);
+                        }
+                    }
+                }
+                reset_ref.get_or_insert(group[0]);
+                let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
+                let block = GroupBlock { group, added: &added, steps, track: g > 0, hold: held_groups[g] };
+                train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
+                if held_groups[g] {
+                    pin(&mut trainer, config, group);
+                }
+                if let Some((state, mlp, anneal)) = saved
+                    && let Some(typical) = typical
+                    && let Some((frame, degrees)) =
+                        trainer.pose_mlp().and_then(|m| thrown_step(&mlp, m, &added, typical))
                 {
-                    m.add_frame_at(f, &r.pose, None);
+                    progress(Progress::Warning(format!(
+                        "frame {frame} turned {degrees:.0} degrees in one step (typical {:.1}): group trained again \
+                 with its poses held at constant velocity",
+                        typical.to_degrees()
+                    )));
+                    trainer.rewind(state);
+                    trainer.anneal_steps = anneal;
+                    if let Some(m) = trainer.pose_mlp_mut() {
+                        *m = mlp;
+                    }
+                    added.truncate(added.len() - group.len());
+                    add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
+                    held_groups[g] = true;
+                    thrown.push(g);
+                    let block = GroupBlock { group, added: &added, steps, track: false, hold: true };
+                    train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
+                    pin(&mut trainer, config, group);
+                }
+                if let Some(m) = trainer.pose_mlp_mut() {
+                    pin_outside_window(m, &added, config.pin_after);
+                }
+                if let Some(mlp) = trainer.pose_mlp() {
+                    let mut virtual_poses = vec![None; n];
+                    for &f in &added {
+                        virtual_poses[f] = Some(mlp.pose(f));
+                    }
+                    // A mesh now and then (the grid is coarse here: tens of milliseconds).
+                    let preview =
+                        (g % PREVIEW_EVERY == 0).then(|| extract_coloured_mesh(&trainer, &IDENTITY).ok()).flatten();
+                    progress(Progress::Frames(Box::new(FramesProgress {
+                        added: added.len(),
+                        total: usable.len(),
+                        colour_l1: last.colour_l1,
+                        match_px: last.match_px,
+                        virtual_poses,
+                        preview,
+                    })));
+                }
+                if config.consolidate_every > 0 && g > 0 && g % config.consolidate_every == 0 {
+                    let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
+                    run_block(&mut trainer, pool, config.consolidate_steps, cancel, &mut |s| {
+                        samples += s.samples;
+                        progress(Progress::Step(*s));
+                    })
+                    .map_err(|e| e.at_frame(group[0]))?;
+                }
+                // Shape reset once the object has turned far enough since the last one (poses kept).
+                let newest = *group.last().unwrap_or(&group[0]);
+                let mlp = trainer.pose_mlp().ok_or(ReconstructError::NoSurface)?;
+                let turned = reset_ref.map_or(0.0, |r| mlp.angle_between(r, newest));
+                // Not while the newest frame has too few matches to the frames before it: there the trained
+                // shape is what carries the pose (a textureless side), and a fresh one would let it go.
+                let anchored = !config.match_loss || matches_to_earlier(&pair_rays, newest, &added) >= MIN_MATCHES;
+                if config.reset && turned > config.reset_degrees && anchored && g + 1 < groups.len() {
+                    resets.push(newest);
+                    reset_ref = Some(newest);
+                    trainer.reset_fields();
+                    progress(Progress::Warning(format!(
+                        "shape reset after frame {newest} (turned {turned:.0} degrees)"
+                    )));
+                    if let Some(m) = trainer.pose_mlp_mut() {
+                        m.frozen = true;
+                    }
+                    let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
+                    let anneal_from = trainer.step;
+                    trainer.anneal_steps = Some(anneal_from + config.recovery_steps / 2);
+                    run_block(&mut trainer, pool, config.recovery_steps, cancel, &mut |s| {
+                        samples += s.samples;
+                        progress(Progress::Step(*s));
+                    })
+                    .map_err(|e| e.at_frame(newest))?;
+                    if let Some(m) = trainer.pose_mlp_mut() {
+                        m.frozen = false;
+                    }
+                }
+                if let Some(path) = checkpoint
+                    && last_save.elapsed().as_secs_f64() >= config.checkpoint_every_s
+                    && let Some(poses) = trainer.pose_mlp()
+                {
+                    let state = checkpoint::Progressive {
+                        fingerprint: fingerprint.clone(),
+                        step: trainer.step,
+                        next_group: g + 1,
+                        added: added.clone(),
+                        resets: resets.clone(),
+                        reset_ref,
+                        samples,
+                        anneal_steps: trainer.anneal_steps,
+                        poses: poses.clone(),
+                        thrown: thrown.clone(),
+                        refinement: None,
+                    };
+                    checkpoint::save(path, &trainer.state(&fingerprint), &state)?;
+                    last_save = Instant::now();
                 }
             }
-        }
-        reset_ref.get_or_insert(group[0]);
-        let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
-        let block = GroupBlock { group, added: &added, steps, track: g > 0, hold: held_groups[g] };
-        train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
-        if held_groups[g] {
-            pin(&mut trainer, config, group);
-        }
-        if let Some((state, mlp, anneal)) = saved
-            && let Some(typical) = typical
-            && let Some((frame, degrees)) = trainer.pose_mlp().and_then(|m| thrown_step(&mlp, m, &added, typical))
-        {
-            progress(Progress::Warning(format!(
-                "frame {frame} turned {degrees:.0} degrees in one step (typical {:.1}): group trained again \
-                 with its poses held at constant velocity",
-                typical.to_degrees()
-            )));
-            trainer.rewind(state);
-            trainer.anneal_steps = anneal;
-            if let Some(m) = trainer.pose_mlp_mut() {
-                *m = mlp;
-            }
-            added.truncate(added.len() - group.len());
-            add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
-            held_groups[g] = true;
-            thrown.push(g);
-            let block = GroupBlock { group, added: &added, steps, track: false, hold: true };
-            train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
-            pin(&mut trainer, config, group);
-        }
-        if let Some(m) = trainer.pose_mlp_mut() {
-            pin_outside_window(m, &added, config.pin_after);
-        }
-        if let Some(mlp) = trainer.pose_mlp() {
-            let mut virtual_poses = vec![None; n];
-            for &f in &added {
-                virtual_poses[f] = Some(mlp.pose(f));
-            }
-            // A mesh now and then (the grid is coarse here: tens of milliseconds).
-            let preview = (g % PREVIEW_EVERY == 0).then(|| extract_coloured_mesh(&trainer, &IDENTITY).ok()).flatten();
-            progress(Progress::Frames(Box::new(FramesProgress {
-                added: added.len(),
-                total: usable.len(),
-                colour_l1: last.colour_l1,
-                match_px: last.match_px,
-                virtual_poses,
-                preview,
-            })));
-        }
-        if config.consolidate_every > 0 && g > 0 && g % config.consolidate_every == 0 {
+            // All frames together, newest and oldest alike.
             let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
-            run_block(&mut trainer, pool, config.consolidate_steps, cancel, &mut |s| {
+            run_block(&mut trainer, pool, config.final_steps, cancel, &mut |s| {
                 samples += s.samples;
+                last = *s;
                 progress(Progress::Step(*s));
             })
-            .map_err(|e| e.at_frame(group[0]))?;
-        }
-        // Shape reset once the object has turned far enough since the last one (poses kept).
-        let newest = *group.last().unwrap_or(&group[0]);
-        let mlp = trainer.pose_mlp().ok_or(ReconstructError::NoSurface)?;
-        let turned = reset_ref.map_or(0.0, |r| mlp.angle_between(r, newest));
-        // Not while the newest frame has too few matches to the frames before it: there the trained
-        // shape is what carries the pose (a textureless side), and a fresh one would let it go.
-        let anchored = !config.match_loss || matches_to_earlier(&pair_rays, newest, &added) >= MIN_MATCHES;
-        if config.reset && turned > config.reset_degrees && anchored && g + 1 < groups.len() {
-            resets.push(newest);
-            reset_ref = Some(newest);
-            trainer.reset_fields();
-            progress(Progress::Warning(format!("shape reset after frame {newest} (turned {turned:.0} degrees)")));
-            if let Some(m) = trainer.pose_mlp_mut() {
-                m.frozen = true;
-            }
-            let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
-            let anneal_from = trainer.step;
-            trainer.anneal_steps = Some(anneal_from + config.recovery_steps / 2);
-            run_block(&mut trainer, pool, config.recovery_steps, cancel, &mut |s| {
-                samples += s.samples;
-                progress(Progress::Step(*s));
-            })
-            .map_err(|e| e.at_frame(newest))?;
-            if let Some(m) = trainer.pose_mlp_mut() {
-                m.frozen = false;
-            }
-        }
-        if let Some(path) = checkpoint
-            && last_save.elapsed().as_secs_f64() >= config.checkpoint_every_s
-            && let Some(poses) = trainer.pose_mlp()
-        {
-            let state = checkpoint::Progressive {
-                fingerprint: fingerprint.clone(),
-                step: trainer.step,
-                next_group: g + 1,
-                added: added.clone(),
-                resets: resets.clone(),
-                reset_ref,
-                samples,
-                anneal_steps: trainer.anneal_steps,
-                poses: poses.clone(),
-                thrown: thrown.clone(),
-            };
-            checkpoint::save(path, &trainer.state(&fingerprint), &state)?;
-            last_save = Instant::now();
-        }
-    }
-    // All frames together, newest and oldest alike.
-    let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
-    run_block(&mut trainer, pool, config.final_steps, cancel, &mut |s| {
-        samples += s.samples;
-        last = *s;
-        progress(Progress::Step(*s));
-    })
-    .map_err(|e| e.at_frame(*usable.last().unwrap_or(&0)))?;
-    let progressive_s = t1.elapsed().as_secs_f64();
-    phases.push(PhaseTime { phase: "progressive training", wall_s: progressive_s });
+            .map_err(|e| e.at_frame(*usable.last().unwrap_or(&0)))?;
+            let progressive_s = t1.elapsed().as_secs_f64();
 
-    // Virtual -> real.
-    progress(Progress::Phase("virtual to real (EPnP)"));
-    let t2 = Instant::now();
-    let mlp = trainer.pose_mlp().ok_or(ReconstructError::NoSurface)?.clone();
-    let mesh = extract_coloured_mesh(&trainer, &IDENTITY)?;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed);
-    let points = mesh.sample_surface(1000, &mut rng);
-    let mut virtual_frames = Vec::new();
-    let mut real: Vec<Option<to_real::RealPose>> = vec![None; n];
-    for &f in &usable {
-        let pose = mlp.pose(f);
-        let view = if config.camera == CameraModel::Real { Matrix3::identity() } else { views[f] };
-        real[f] = to_real::real_pose(&points, &pose, &view, config.pnp_threshold_px / focal, config.seed + f as u64);
-        if let Some(camera) = cameras[f] {
-            virtual_frames.push(VirtualFrame {
+            // Virtual -> real.
+            progress(Progress::Phase("virtual to real (EPnP)"));
+            let t2 = Instant::now();
+            let mlp = trainer.pose_mlp().ok_or(ReconstructError::NoSurface)?.clone();
+            let mesh = extract_coloured_mesh(&trainer, &IDENTITY)?;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed);
+            let points = mesh.sample_surface(1000, &mut rng);
+            let mut real: Vec<Option<to_real::RealPose>> = vec![None; n];
+            for &f in &usable {
+                let view = if config.camera == CameraModel::Real { Matrix3::identity() } else { views[f] };
+                let threshold = config.pnp_threshold_px / focal;
+                real[f] = to_real::real_pose(&points, &mlp.pose(f), &view, threshold, config.seed + f as u64);
+            }
+            (mlp, real, progressive_s, t2.elapsed().as_secs_f64(), None)
+        }
+    };
+    phases.push(PhaseTime { phase: "progressive training", wall_s: progressive_s });
+    phases.push(PhaseTime { phase: "virtual to real", wall_s: to_real_s });
+    let virtual_frames: Vec<VirtualFrame> = usable
+        .iter()
+        .filter_map(|&f| {
+            let pose = mlp.pose(f);
+            Some(VirtualFrame {
                 frame: f,
                 pose: rows(&pose),
                 rotation_deg: pose.rotation.angle().to_degrees(),
                 distance: pose.translation.vector.norm(),
-                camera,
-            });
-        }
-    }
-    phases.push(PhaseTime { phase: "virtual to real", wall_s: t2.elapsed().as_secs_f64() });
+                camera: cameras[f]?,
+            })
+        })
+        .collect();
 
     // Global refinement w.r.t. the real camera: 6-DoF per frame, all frames.
     let mut poses: Vec<Option<Isometry3<f64>>> = real.iter().map(|r| r.map(|r| r.pose)).collect();
@@ -501,38 +535,73 @@ pub fn reconstruct_pose_free_resumable(
     if config.refine {
         progress(Progress::Phase("global refinement"));
         let t3 = Instant::now();
-        let initial = fill_missing(&poses);
-        let mut refine = config.refine_train.clone();
-        refine.seed = config.seed;
-        refine.fields.sdf_res = final_trainer.fields.sdf.res;
-        refine.fields.colour_res = final_trainer.fields.colour.res;
-        let mut t = Trainer::new(refine, data.clone(), identity_frames);
-        t.restore(final_trainer.fields.clone());
-        t.optimise_poses(initial, IDENTITY, config.refine_pose_lr, 0);
+        let done = match refine_done {
+            Some(done) => done,
+            None => {
+                let initial = fill_missing(&poses);
+                let mut refine = config.refine_train.clone();
+                refine.seed = config.seed;
+                refine.fields.sdf_res = final_trainer.fields.sdf.res;
+                refine.fields.colour_res = final_trainer.fields.colour.res;
+                let mut t = Trainer::new(refine, data.clone(), identity_frames);
+                t.restore(final_trainer.fields.clone());
+                t.optimise_poses(initial, IDENTITY, config.refine_pose_lr, 0);
+                final_trainer = t;
+                0
+            }
+        };
         let good: Vec<usize> = usable.iter().copied().filter(|&f| poses[f].is_some()).collect();
         let pool = RayPool { newest: good, earlier: Vec::new(), newest_fraction: 1.0 };
-        let steps = t.config.steps;
-        run_block(&mut t, pool, steps, cancel, &mut |s| {
+        let steps = final_trainer.config.steps;
+        // After each step: the step's figures, and now and then a checkpoint of the refinement.
+        let mut after_step = |t: &Trainer, s: &StepStats, done: usize| -> Result<(), ReconstructError> {
             samples += s.samples;
             last = *s;
             progress(Progress::Step(*s));
-        })
-        .map_err(|e| e.at_frame(0))?;
-        let refined = t.current_poses().unwrap_or_default();
+            let due = last_save.elapsed().as_secs_f64() >= config.checkpoint_every_s;
+            let (Some(path), Some(refined), true) = (checkpoint, t.pose_refinement(), due) else {
+                return Ok(());
+            };
+            let state = checkpoint::Progressive {
+                fingerprint: fingerprint.clone(),
+                step: t.step,
+                next_group: groups.len(),
+                added: added.clone(),
+                resets: resets.clone(),
+                reset_ref,
+                samples,
+                anneal_steps: None,
+                poses: mlp.clone(),
+                thrown: thrown.clone(),
+                refinement: Some(checkpoint::Refinement {
+                    done,
+                    poses: refined.clone(),
+                    real: real.clone(),
+                    last,
+                    progressive_s,
+                    to_real_s,
+                }),
+            };
+            checkpoint::save(path, &t.state(&fingerprint), &state)?;
+            last_save = Instant::now();
+            Ok(())
+        };
+        run_block_from(&mut final_trainer, pool, steps, done, cancel, &mut after_step).map_err(|e| e.at_frame(0))?;
+        let refined = final_trainer.current_poses().unwrap_or_default();
         for f in 0..n {
             if poses[f].is_some() {
                 poses[f] = refined.get(f).copied();
             }
         }
-        final_trainer = t;
         phases.push(PhaseTime { phase: "global refinement", wall_s: t3.elapsed().as_secs_f64() });
     }
-
     progress(Progress::Phase("meshing"));
     let t4 = Instant::now();
     let mut mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
     mesh.unit = Some(LengthUnit::Arbitrary); // monocular: the scale is unknown
 
+    // Its own generator: a run resumed in the refinement has not drawn EPnP's points.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(1));
     let check_points = mesh.sample_surface(8000, &mut rng);
     let mut held_frames = vec![false; n];
     for (group, _) in groups.iter().zip(&held_groups).filter(|(_, h)| **h) {
@@ -571,6 +640,8 @@ pub fn reconstruct_pose_free_resumable(
 enum BlockError {
     Cancelled(usize),
     Diverged(usize),
+    /// The caller's step hook failed (a checkpoint that could not be written).
+    Failed(ReconstructError),
 }
 
 impl BlockError {
@@ -578,6 +649,7 @@ impl BlockError {
         match self {
             BlockError::Cancelled(step) => ReconstructError::Cancelled { step },
             BlockError::Diverged(step) => ReconstructError::DivergedAt { step, frame },
+            BlockError::Failed(e) => e,
         }
     }
 }
@@ -698,13 +770,31 @@ fn run_block(
     cancel: &AtomicBool,
     on_step: &mut dyn FnMut(&StepStats),
 ) -> Result<(), BlockError> {
+    run_block_from(trainer, pool, steps, 0, cancel, &mut |_, s, _| {
+        on_step(s);
+        Ok(())
+    })
+}
+
+/// [`run_block`] continued after `done` of its `steps` (a block resumed from a checkpoint: the
+/// schedule goes on where it was), with the trainer after each step and the steps done by then.
+fn run_block_from(
+    trainer: &mut Trainer,
+    pool: RayPool,
+    steps: usize,
+    done: usize,
+    cancel: &AtomicBool,
+    after_step: &mut dyn FnMut(&Trainer, &StepStats, usize) -> Result<(), ReconstructError>,
+) -> Result<(), BlockError> {
     trainer.set_pool(Some(pool));
     let start_fields = trainer.fields.clone();
     let start_mlp = trainer.pose_mlp().cloned();
+    let start_done = done;
+    let mut done = done;
     let mut rollbacks = 0;
-    let mut done = 0;
     let warmup = trainer.config.warmup_steps.min(steps / 4);
-    trainer.phase_schedule = Some((trainer.step, Schedule { warmup_steps: warmup, total_steps: steps, alpha: 0.5 }));
+    let first_step = trainer.step.saturating_sub(done);
+    trainer.phase_schedule = Some((first_step, Schedule { warmup_steps: warmup, total_steps: steps, alpha: 0.5 }));
     while done < steps {
         if cancel.load(Ordering::Relaxed) {
             return Err(BlockError::Cancelled(trainer.step));
@@ -721,11 +811,11 @@ fn run_block(
                 *m = saved;
             }
             trainer.lr_scale *= 0.5;
-            done = 0;
+            done = start_done;
             continue;
         }
-        on_step(&stats);
         done += 1;
+        after_step(trainer, &stats, done).map_err(BlockError::Failed)?;
     }
     Ok(())
 }

@@ -6,7 +6,7 @@ use crate::pnp::{Correspondence, PnpRansacConfig, refine_pose, solve_pnp_ransac}
 use nalgebra::{Isometry3, Matrix3, Point2, Point3};
 
 /// The real pose, and the RMS reprojection error (normalised image units) of the points it explains.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct RealPose {
     pub pose: Isometry3<f64>,
     pub rms: f64,

@@ -114,7 +114,7 @@ impl Default for TrainConfig {
 }
 
 /// What one step did.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct StepStats {
     pub step: usize,
     pub loss: f32,
@@ -204,9 +204,10 @@ pub struct MatchEnds {
 }
 
 /// Poses as parameters: corrections exp(xi) T0 of initial poses; frame 0 is held fixed (it sets the
-/// frame of the reconstruction, which is otherwise free).
-#[derive(Debug, Clone)]
-struct PoseRefinement {
+/// frame of the reconstruction, which is otherwise free). Serialisable for the checkpoints of a
+/// refinement (its fields stay private: only a trainer makes or reads one).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PoseRefinement {
     initial: Vec<Isometry3<f64>>,
     norm: Normalisation,
     /// (omega, v / scale) per frame, flattened.
@@ -388,6 +389,23 @@ impl Trainer {
             lr,
             start_step,
         });
+        for w in &mut self.workers {
+            w.pose_grad = vec![[0.0; 6]; n];
+        }
+    }
+
+    /// The pose corrections being optimised (after [`Trainer::optimise_poses`]), for a checkpoint.
+    pub fn pose_refinement(&self) -> Option<&PoseRefinement> {
+        match &self.poses {
+            PoseModel::Corrections(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    /// Goes on optimising the poses from a checkpointed [`Trainer::pose_refinement`].
+    pub fn resume_pose_refinement(&mut self, refinement: PoseRefinement) {
+        let n = refinement.initial.len();
+        self.poses = PoseModel::Corrections(refinement);
         for w in &mut self.workers {
             w.pose_grad = vec![[0.0; 6]; n];
         }
