@@ -333,6 +333,9 @@ impl StudioApp {
         let Ok(scan) = &self.scan else { return };
         let key: std::collections::HashSet<usize> = self.keyframes.keyframes.iter().map(|k| k.frame).collect();
         let poses = self.result.as_ref().map(|r| &r.poses);
+        let diagnosis = self.result.as_ref().map(|r| &r.diagnosis);
+        let listed =
+            |list: fn(&jobs::Diagnosis) -> &Vec<usize>, i: usize| diagnosis.is_some_and(|d| list(d).contains(&i));
         self.states = scan
             .frames
             .iter()
@@ -343,10 +346,11 @@ impl StudioApp {
                     (false, true) => MaskState::Tracked,
                     (false, false) => MaskState::None,
                 },
-                pose: match poses.and_then(|p| p.get(i)) {
-                    Some(Some(_)) => PoseState::Real,
-                    _ => PoseState::None,
-                },
+                pose: PoseState::of_result(
+                    poses.and_then(|p| p.get(i)).is_some_and(Option::is_some),
+                    listed(|d| &d.lost_frames, i),
+                    listed(|d| &d.held_frames, i),
+                ),
             })
             .collect();
     }
@@ -444,6 +448,9 @@ impl StudioApp {
                     }
                     let mesh = self.preview_mesh.clone().unwrap_or_default();
                     self.scene = Some(Scene::live(&mesh, &f.virtual_poses));
+                    for (state, pose) in self.states.iter_mut().zip(&f.virtual_poses) {
+                        state.pose = if pose.is_some() { PoseState::Virtual } else { PoseState::None };
+                    }
                 }
                 Event::MasksDone(r) => {
                     self.log.push(r.unwrap_or_else(|e| format!("error: {e}")));

@@ -48,6 +48,8 @@ pub enum Event {
 pub struct Outcome {
     pub mesh: TriMesh,
     pub poses: Vec<Option<Isometry3<f64>>>,
+    /// What pose-free training said of its frames (empty with known poses).
+    pub diagnosis: Diagnosis,
     pub folder: PathBuf,
     pub wall_s: f64,
     /// Scored against the scan's ground truth, when it has one.
@@ -163,6 +165,31 @@ pub fn import(source: PathBuf, out: PathBuf) -> Job {
     })
 }
 
+/// The frames pose-free training lost track of (their poses are not trusted) and those whose poses it
+/// held at constant velocity, kept beside the result as `frames.json` (the keys of `report.json`).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Diagnosis {
+    pub lost_frames: Vec<usize>,
+    pub held_frames: Vec<usize>,
+}
+
+const DIAGNOSIS_FILE: &str = "frames.json";
+
+impl Diagnosis {
+    pub fn write(&self, folder: &std::path::Path) -> anyhow::Result<()> {
+        let path = folder.join(DIAGNOSIS_FILE);
+        std::fs::write(&path, serde_json::to_vec_pretty(self)?).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    }
+
+    /// The folder's diagnosis; none (nothing lost or held) when it has no readable one.
+    pub fn read(folder: &std::path::Path) -> Self {
+        std::fs::read(folder.join(DIAGNOSIS_FILE))
+            .ok()
+            .and_then(|bytes| serde_json::from_slice(&bytes).ok())
+            .unwrap_or_default()
+    }
+}
+
 /// A result folder the studio wrote before (mesh.glb + poses.json, and metrics.json when it was
 /// scored), for reopening a project.
 pub fn load_outcome(folder: &std::path::Path, frames: usize) -> Option<Outcome> {
@@ -170,14 +197,22 @@ pub fn load_outcome(folder: &std::path::Path, frames: usize) -> Option<Outcome> 
     mesh.unit = fmov_core::scan::read_poses_unit(&folder.join("poses.json")).ok().flatten();
     let poses = fmov_core::scan::read_poses(&folder.join("poses.json")).ok()?;
     let metrics = Metrics::read(folder);
-    (poses.len() == frames).then(|| Outcome { mesh, poses, folder: folder.to_path_buf(), wall_s: 0.0, metrics })
+    let diagnosis = Diagnosis::read(folder);
+    (poses.len() == frames).then(|| Outcome {
+        mesh,
+        poses,
+        diagnosis,
+        folder: folder.to_path_buf(),
+        wall_s: 0.0,
+        metrics,
+    })
 }
 
 /// Reconstructs `scan` and writes mesh.glb / mesh.ply / poses.json into `folder`.
 pub fn reconstruct(scan: Scan, request: ReconstructionRequest, folder: PathBuf) -> Job {
     Job::spawn("reconstruction", move |tx, controls| {
         let t0 = std::time::Instant::now();
-        let result = run_reconstruction(&scan, request, &folder, tx, controls).map(|(mesh, poses)| {
+        let result = run_reconstruction(&scan, request, &folder, tx, controls).map(|(mesh, poses, diagnosis)| {
             let wall_s = t0.elapsed().as_secs_f64();
             let metrics = scan.gt_poses_path().and_then(|_| {
                 let _ = tx.send(Event::Phase("scoring against the ground truth".into()));
@@ -190,13 +225,13 @@ pub fn reconstruct(scan: Scan, request: ReconstructionRequest, folder: PathBuf) 
                     })
                     .ok()
             });
-            Box::new(Outcome { mesh, poses, folder: folder.clone(), wall_s, metrics })
+            Box::new(Outcome { mesh, poses, diagnosis, folder: folder.clone(), wall_s, metrics })
         });
         let _ = tx.send(Event::ReconstructionDone(result.map_err(|e| format!("{e:#}"))));
     })
 }
 
-type Meshed = (TriMesh, Vec<Option<Isometry3<f64>>>);
+type Meshed = (TriMesh, Vec<Option<Isometry3<f64>>>, Diagnosis);
 
 /// The texture size of the studio's textured mesh.
 const TEXTURE_SIZE: u32 = 2048;
@@ -265,7 +300,7 @@ fn run_reconstruction(
         });
     };
     std::fs::create_dir_all(folder)?;
-    let (mesh, poses) = match request.mode {
+    let (mesh, poses, diagnosis) = match request.mode {
         Mode::KnownPoses => {
             let mut config = Preset::Fast.config();
             if request.steps > 0 {
@@ -276,7 +311,7 @@ fn run_reconstruction(
             let _ = tx.send(Event::Phase("baking the texture".into()));
             let frames = PhotoFrames { scan, poses: &r.poses };
             bake(texture_mesh(&r.fields, &r.mesh, &r.normalisation, TEXTURE_SIZE, Some(&frames)), folder, tx);
-            (r.mesh, r.poses)
+            (r.mesh, r.poses, Diagnosis::default())
         }
         Mode::PoseFree => {
             let config = pose_free_config;
@@ -294,14 +329,16 @@ fn run_reconstruction(
             let trusted = r.trusted_poses();
             let frames = PhotoFrames { scan, poses: &trusted };
             bake(texture_mesh(&r.fields, &r.mesh, &Normalisation::IDENTITY, TEXTURE_SIZE, Some(&frames)), folder, tx);
-            (r.mesh, r.poses)
+            let diagnosis = Diagnosis { lost_frames: r.lost_frames(), held_frames: r.held_frames() };
+            (r.mesh, r.poses, diagnosis)
         }
     };
     Metrics::discard(folder)?;
     mesh.save(&folder.join("mesh.glb"))?;
     mesh.save(&folder.join("mesh.ply"))?;
     write_poses_in(&folder.join("poses.json"), &poses, mesh.unit)?;
-    Ok((mesh, poses))
+    diagnosis.write(folder)?;
+    Ok((mesh, poses, diagnosis))
 }
 
 /// The scan's matches, or the built-in matcher's (kept in the scan, as `fmov matches` would).

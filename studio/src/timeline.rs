@@ -14,7 +14,27 @@ pub enum MaskState {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PoseState {
     None,
+    /// Pose-free training under way: the frame has its virtual-camera pose.
+    Virtual,
+    /// The result's pose in the real camera.
     Real,
+    /// A real pose that progressive training held at constant velocity (few matches, or a step that
+    /// ran away): less sure than the others.
+    Held,
+    /// The optimiser lost track of the frame: its pose is not trusted (nor used for the texture).
+    Lost,
+}
+
+impl PoseState {
+    /// A result's state for a frame: its pose, and whether training lost or held it.
+    pub fn of_result(has_pose: bool, lost: bool, held: bool) -> Self {
+        match (has_pose, lost, held) {
+            (_, true, _) => PoseState::Lost,
+            (false, false, _) => PoseState::None,
+            (true, false, true) => PoseState::Held,
+            (true, false, false) => PoseState::Real,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,7 +54,10 @@ fn mask_colour(s: MaskState) -> egui::Color32 {
 fn pose_colour(s: PoseState) -> egui::Color32 {
     match s {
         PoseState::None => egui::Color32::from_gray(50),
+        PoseState::Virtual => egui::Color32::from_rgb(70, 200, 220),
         PoseState::Real => egui::Color32::from_rgb(70, 190, 90),
+        PoseState::Held => egui::Color32::from_rgb(210, 200, 70),
+        PoseState::Lost => egui::Color32::from_rgb(220, 60, 60),
     }
 }
 
@@ -102,4 +125,18 @@ pub fn thumbnails(ui: &mut egui::Ui, textures: &[Option<egui::TextureHandle>]) -
         }
     });
     clicked
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_lost_frame_shows_lost_whatever_its_pose_and_a_held_one_only_with_a_pose() {
+        assert_eq!(PoseState::of_result(true, true, false), PoseState::Lost);
+        assert_eq!(PoseState::of_result(false, true, true), PoseState::Lost);
+        assert_eq!(PoseState::of_result(true, false, true), PoseState::Held);
+        assert_eq!(PoseState::of_result(false, false, true), PoseState::None);
+        assert_eq!(PoseState::of_result(true, false, false), PoseState::Real);
+    }
 }
