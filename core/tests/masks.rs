@@ -97,6 +97,25 @@ fn one_click_segments_and_tracks_the_object() {
     assert!(iou.iter().all(|&v| v >= 0.7), "a frame below 0.7: {iou:?}");
 }
 
+/// A hand holding the can from above, skin beside its red label: the first cut takes the hand in,
+/// and GrabCut's re-estimation then learns it as the object's colour. The protocol's negative clicks
+/// must take it out: 0.35 while the pixels they marked counted in the background model only as their
+/// share of the image.
+#[test]
+fn negative_clicks_take_out_a_hand_the_first_cut_took_in() {
+    use fmov_core::masks::segment::Segmenter;
+    let options = SynthOptions { frames: 2, seed: 2, occluder: true, moving_camera: true, ..SynthOptions::default() };
+    let (_dir, scan) = synthetic_scan("005_tomato_soup_can", &options);
+    let truth = Mask::from_grey(&scan.load_mask(0).expect("mask").expect("present"));
+    let clicks = user_clicks(&scan, 0, &truth, false);
+    assert!(clicks.len() <= 3 && clicks.iter().filter(|c| c.positive).count() == 1);
+    let image = scan.load_frame(0).expect("frame");
+    let one = GraphCutSegmenter::default().segment(&image, &clicks[..1], None).expect("segment").iou(&truth);
+    let all = GraphCutSegmenter::default().segment(&image, &clicks, None).expect("segment").iou(&truth);
+    assert!(one < 0.8, "the first cut no longer takes the hand in ({one:.3}): this test tests nothing");
+    assert!(all >= 0.9, "IoU {all:.3} after the negative clicks {:?} (one click: {one:.3})", &clicks[1..]);
+}
+
 #[test]
 fn a_correction_repairs_the_frames_after_it_and_keeps_the_other_keyframe() {
     let (_dir, scan, truth) = scan_without_masks(16);

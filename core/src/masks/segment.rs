@@ -199,12 +199,14 @@ impl GraphCutSegmenter {
         }
         // A negative click says "this thing is not the object": the whole patch of its colour around
         // it (a fingertip, a strip of wall) is fixed to the background, not just the pixel.
+        let mut marked = Vec::new();
         for &(x, y) in neg {
             for i in
                 similar_patch(rgb, w, h, (x as usize, y as usize), cfg.negative_patch_colour, patch_radius(cfg, w, h))
             {
                 if fixed[i] != Fixed::Object {
                     fixed[i] = Fixed::Background;
+                    marked.push(i);
                 }
             }
         }
@@ -222,7 +224,8 @@ impl GraphCutSegmenter {
             label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
         } else {
             for round in 0..cfg.rounds.max(1) {
-                let Some((fg_model, bg_model)) = fit_models(rgb, &label, cfg.components, round as u64) else { break };
+                let fitted = fit_models_marked(rgb, &label, &marked, cfg.components, round as u64);
+                let Some((fg_model, bg_model)) = fitted else { break };
                 let unary = Unary { fg: &fg_model, bg: &bg_model, fg_floor: f64::NEG_INFINITY };
                 label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
             }
@@ -289,8 +292,27 @@ fn similar_patch(
 
 /// Object and background colour models from a labelling.
 pub fn fit_models(rgb: &[[u8; 3]], label: &[bool], components: usize, seed: u64) -> Option<(Gmm, Gmm)> {
+    fit_models_marked(rgb, label, &[], components, seed)
+}
+
+/// [`fit_models`] with the pixels the negative clicks marked making at least a fifth of the
+/// background model, as in tracking (`track::appearance`): the user said that colour is not the
+/// object. Left to their share of the image they are a few thousand pixels among hundreds of
+/// thousands, and a hand the first cut took in beside a red label stays the object's in every
+/// re-estimation however the user clicks.
+fn fit_models_marked(
+    rgb: &[[u8; 3]],
+    label: &[bool],
+    marked: &[usize],
+    components: usize,
+    seed: u64,
+) -> Option<(Gmm, Gmm)> {
     let fg: Vec<[u8; 3]> = rgb.iter().zip(label).filter(|(_, l)| **l).map(|(c, _)| *c).collect();
-    let bg: Vec<[u8; 3]> = rgb.iter().zip(label).filter(|(_, l)| !**l).map(|(c, _)| *c).collect();
+    let mut bg: Vec<[u8; 3]> = rgb.iter().zip(label).filter(|(_, l)| !**l).map(|(c, _)| *c).collect();
+    let patch: Vec<[u8; 3]> = marked.iter().map(|&i| rgb[i]).collect();
+    for _ in 0..bg.len().checked_div(4 * patch.len()).unwrap_or(0) {
+        bg.extend_from_slice(&patch);
+    }
     Some((Gmm::fit(&fg, components, seed)?, Gmm::fit(&bg, components, seed + 7)?))
 }
 
