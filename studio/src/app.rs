@@ -34,6 +34,9 @@ pub struct StudioApp {
     states: Vec<FrameState>,
     job: Option<Job>,
     progress: Option<(usize, usize)>,
+    /// The settings as last written to `SCAN/studio/settings.json`, and when.
+    saved_settings: Option<crate::settings::Settings>,
+    settings_saved_at: std::time::Instant,
     /// Steps already done when this phase's progress began (a run resumed from a checkpoint): the
     /// ETA counts only the steps this run has timed.
     progress_from: usize,
@@ -93,6 +96,8 @@ impl StudioApp {
             states: Vec::new(),
             job: None,
             progress: None,
+            saved_settings: None,
+            settings_saved_at: std::time::Instant::now(),
             phase: String::new(),
             progress_from: 0,
             phase_started: std::time::Instant::now(),
@@ -123,8 +128,40 @@ impl StudioApp {
             app.log.push(format!("reopened the last result in {}", outcome.folder.display()));
             app.result = Some(outcome);
         }
+        if let Ok(scan) = &app.scan
+            && let Some(saved) = crate::settings::load(&scan.root.join(STUDIO_FOLDER))
+        {
+            app.mode = if saved.pose_free || !has_gt { Mode::PoseFree } else { Mode::KnownPoses };
+            app.frame = saved.frame.min(scan.len().saturating_sub(1));
+        }
+        // Nothing is written until the user changes something.
+        app.saved_settings = Some(app.settings());
         app.refresh_states();
         app
+    }
+
+    /// The settings to keep: the reconstruction mode and the frame.
+    fn settings(&self) -> crate::settings::Settings {
+        crate::settings::Settings { pose_free: self.mode == Mode::PoseFree, frame: self.frame }
+    }
+
+    /// Writes the settings when they changed: at once for the mode, at most once a second for the
+    /// frame (playback changes it every pass). A failure is reported once, not once per pass.
+    fn persist_settings(&mut self) {
+        let Ok(scan) = &self.scan else { return };
+        let now = self.settings();
+        if self.saved_settings == Some(now) {
+            return;
+        }
+        let mode_changed = self.saved_settings.is_none_or(|s| s.pose_free != now.pose_free);
+        if !mode_changed && self.settings_saved_at.elapsed().as_secs_f64() < 1.0 {
+            return;
+        }
+        if let Err(e) = crate::settings::save(&scan.root.join(STUDIO_FOLDER), &now) {
+            self.log.push(format!("warning: the studio's settings are not saved: {e}"));
+        }
+        self.saved_settings = Some(now);
+        self.settings_saved_at = std::time::Instant::now();
     }
 
     /// Replaces the open scan by the one at `path` (a running job is cancelled first).
@@ -296,6 +333,11 @@ impl StudioApp {
             .unwrap_or_else(|| parent.join(format!("{stem}_scan")));
         self.phase = format!("importing {}", source.display());
         self.job = Some(jobs::import(source, out));
+    }
+
+    /// How the next reconstruction runs.
+    pub fn mode(&self) -> Mode {
+        self.mode
     }
 
     pub fn frame(&self) -> usize {
@@ -543,6 +585,11 @@ impl StudioApp {
     /// The whole window.
     pub fn ui(&mut self, ui: &mut egui::Ui) {
         self.poll();
+        self.persist_settings();
+        if self.saved_settings != Some(self.settings()) {
+            // A frame change waiting for its second: come back to write it even if nothing moves.
+            ui.ctx().request_repaint_after(std::time::Duration::from_secs(1));
+        }
         self.poll_capture(ui.ctx());
         if self.job.is_some() || self.playing || self.capture.is_some() {
             ui.ctx().request_repaint();

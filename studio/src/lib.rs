@@ -4,6 +4,7 @@
 pub mod app;
 pub mod capture;
 pub mod jobs;
+pub mod settings;
 pub mod timeline;
 pub mod view3d;
 pub mod view3d_gpu;

@@ -1,5 +1,6 @@
 //! The 3D view: the mesh, every frame's camera as a frustum, the ground-truth trajectory when the scan
-//! has one, the selected frame highlighted. Orbit by dragging, zoom by scrolling. With wgpu (the
+//! has one, the selected frame highlighted. Orbit by dragging, pan by right / middle / Shift dragging,
+//! zoom by scrolling, double-click to reset. With wgpu (the
 //! studio's renderer) the mesh is drawn as shaded triangles by `view3d_gpu`; without it (another
 //! renderer, or a test harness without one) egui's painter draws the mesh as coloured points.
 
@@ -97,11 +98,13 @@ pub struct Orbit {
     yaw: f64,
     pitch: f64,
     zoom: f64,
+    /// Where the view looks, from the scene's centre (scene units).
+    pan: Vector3<f64>,
 }
 
 impl Default for Orbit {
     fn default() -> Self {
-        Self { yaw: 0.6, pitch: -0.4, zoom: 1.8 }
+        Self { yaw: 0.6, pitch: -0.4, zoom: 1.8, pan: Vector3::zeros() }
     }
 }
 
@@ -142,7 +145,20 @@ pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize
     let size = ui.available_size();
     let (rect, response) = ui.allocate_exact_size(size, egui::Sense::click_and_drag());
     response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, true, "3D view"));
-    if response.dragged() {
+    let view = Rotation3::from_euler_angles(orbit.pitch, 0.0, 0.0) * Rotation3::from_euler_angles(0.0, orbit.yaw, 0.0);
+    // Focal length in points: the projection the painter and the GPU view share.
+    let focal = f64::from(rect.width().min(rect.height())) * 0.45 * orbit.zoom;
+    let distance = 3.0 * scene.radius;
+    // Left drag orbits; right or middle drag (or Shift + drag) pans, moving what is under the pointer
+    // with it (at the depth of the centre); scrolling zooms.
+    let panning = response.dragged_by(egui::PointerButton::Secondary)
+        || response.dragged_by(egui::PointerButton::Middle)
+        || (response.dragged() && ui.input(|i| i.modifiers.shift));
+    if panning {
+        let d = response.drag_delta();
+        let shift = Vector3::new(f64::from(d.x), f64::from(d.y), 0.0) * (distance / focal);
+        orbit.pan -= view.inverse() * shift;
+    } else if response.dragged() {
         let d = response.drag_delta();
         orbit.yaw += f64::from(d.x) * 0.01;
         orbit.pitch = (orbit.pitch + f64::from(d.y) * 0.01).clamp(-1.5, 1.5);
@@ -151,10 +167,10 @@ pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize
         let scroll = ui.input(|i| i.smooth_scroll_delta.y);
         orbit.zoom = (orbit.zoom * (1.0 + f64::from(scroll) * 0.002)).clamp(0.2, 10.0);
     }
-    let view = Rotation3::from_euler_angles(orbit.pitch, 0.0, 0.0) * Rotation3::from_euler_angles(0.0, orbit.yaw, 0.0);
-    // Focal length in points: the projection the painter and the GPU view share.
-    let focal = f64::from(rect.width().min(rect.height())) * 0.45 * orbit.zoom;
-    let distance = 3.0 * scene.radius;
+    if response.double_clicked() {
+        *orbit = Orbit::default();
+    }
+    let centre = scene.centre + orbit.pan;
     let lines = segments(scene, selected);
     if gpu {
         let mut gpu_lines = GpuLines {
@@ -165,7 +181,7 @@ pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize
             gpu_lines.segment(*a, *b, *colour);
         }
         let camera =
-            ViewCamera::new(&view, &scene.centre, distance, focal, [f64::from(rect.width()), f64::from(rect.height())]);
+            ViewCamera::new(&view, &centre, distance, focal, [f64::from(rect.width()), f64::from(rect.height())]);
         ui.painter().add(view3d_gpu::callback(
             rect,
             scene.gpu_mesh.clone(),
@@ -178,7 +194,7 @@ pub fn show(ui: &mut egui::Ui, scene: &Scene, orbit: &mut Orbit, selected: usize
     let painter = ui.painter_at(rect);
     painter.rect_filled(rect, 0.0, egui::Color32::from_gray(25));
     let project = |p: &Point3<f64>| -> Option<egui::Pos2> {
-        let q = view * (p - scene.centre);
+        let q = view * (p - centre);
         let z = q.z + distance;
         (z > 1e-6).then(|| rect.center() + egui::vec2((focal * q.x / z) as f32, (focal * q.y / z) as f32))
     };

@@ -209,8 +209,15 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     h.state_mut().export_mesh(Path::new("/nonexistent/folder/mesh.glb"));
     assert!(h.state().log().last().is_some_and(|l| l.starts_with("error: export failed")), "{:?}", h.state().log());
 
-    // Reopening the scan reopens the project where it was left: clicks, masks and the last result.
+    // The user picks pose-free and frame 23: both are kept for the next session.
+    h.get_by_label("pose-free").click();
+    h.state_mut().select_frame(23);
+    h.run();
+
+    // Reopening the scan reopens the project where it was left: clicks, masks, the last result, the
+    // mode and the frame.
     let reopened = StudioApp::open(scan.clone());
+    assert_eq!((reopened.mode(), reopened.frame()), (fmov_studio::jobs::Mode::PoseFree, 23));
     assert_eq!(reopened.result().map(|r| r.poses.iter().flatten().count()), Some(60));
     assert_eq!(reopened.cameras_in_view(), 60);
     let again = reopened.result().and_then(|r| r.metrics.as_ref()).expect("the reopened result keeps its metrics");
