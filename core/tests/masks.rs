@@ -164,7 +164,7 @@ fn bad_clicks_are_refused_clearly() {
 /// the worst frame and the time per frame. Needs `../shared/data`; run it in a release build:
 /// `cargo test --release -p fmov-core --test masks -- --ignored --nocapture`. `FMOV_MASK_OBJECTS`
 /// (comma-separated; `blender` is the Blender scan) and `FMOV_MASK_SEED` (default 3) pick the scans,
-/// `FMOV_MASK_KEEP=DIR` keeps the masks made.
+/// `FMOV_MASK_KEEP=DIR` keeps the frames, the masks made and the ground truth (`DIR/NAME/{frames,masks,truth}`).
 #[test]
 #[ignore = "minutes; measures the README's mask table on the shared scans"]
 fn shared_scans_iou_table() {
@@ -192,6 +192,11 @@ fn shared_scans_iou_table() {
         let truth: Vec<Mask> = (0..source.len())
             .map(|i| Mask::from_grey(&source.load_mask(i).expect("mask").expect("ground-truth mask")))
             .collect();
+        let keep = std::env::var_os("FMOV_MASK_KEEP").map(|k| PathBuf::from(k).join(name));
+        if let Some(keep) = &keep {
+            copy_tree(&source.root.join("masks"), &keep.join("truth"));
+            copy_tree(&source.root.join("frames"), &keep.join("frames"));
+        }
         std::fs::remove_dir_all(source.root.join("masks")).expect("remove masks");
         let scan = Scan::open(dir.path()).expect("reopen");
         let clicks = user_clicks(&scan, 0, &truth[0], false);
@@ -210,8 +215,8 @@ fn shared_scans_iou_table() {
         let worst = iou.iter().copied().fold(1.0, f64::min);
         println!("{name}: clicks {clicks:?}");
         println!("{name}: IoU per frame {:?}", iou.iter().map(|v| (v * 1000.0).round() / 1000.0).collect::<Vec<_>>());
-        if let Some(keep) = std::env::var_os("FMOV_MASK_KEEP") {
-            copy_tree(&scan.root.join("masks"), &PathBuf::from(keep).join(name));
+        if let Some(keep) = &keep {
+            copy_tree(&scan.root.join("masks"), &keep.join("masks"));
         }
         rows.push(format!(
             "| {name} | 1{} | {mean:.3} | {worst:.3} | {:.0} ms |",

@@ -128,7 +128,6 @@ impl GraphCutSegmenter {
 
         // What is fixed, and the first labelling.
         let mut fixed = vec![Fixed::Free; w * h];
-        let label: Vec<bool>;
         match prior {
             // Tracking: the prior is right but for its boundary, which is decided again in a band.
             Some(p) if clicks.is_empty() => {
@@ -146,22 +145,18 @@ impl GraphCutSegmenter {
                         fixed[i] = Fixed::Background;
                     }
                 }
-                label = p.data.clone();
+                let label = p.data.clone();
                 self.rounds(&rgb, w, h, fixed, label, models, true, &pos, &neg)
             }
             // Clicks, on a fresh frame or as a correction of its mask: the whole image is decided
             // again, starting from the mask (if any) and disks around the positive clicks.
             _ => {
-                let seed = cfg.seed_radius * diag;
                 // Of an old mask only the parts the positive clicks land in are trusted (a click beside
                 // the mask says the mask is somewhere else); with negative clicks only, all of it.
                 let clicked: Vec<usize> = pos.iter().map(|&(x, y)| y as usize * w + x as usize).collect();
                 let kept = prior.map(|p| {
                     if pos.is_empty() { p.data.clone() } else { super::distance::connected_to(&p.data, w, h, &clicked) }
                 });
-                label = (0..w * h)
-                    .map(|i| near_any(i % w, i / w, &pos, seed) || kept.as_ref().is_some_and(|k| k[i]))
-                    .collect();
                 for i in 0..w * h {
                     let (x, y) = (i % w, i / w);
                     if x < 2 || y < 2 || x + 2 >= w || y + 2 >= h {
@@ -170,7 +165,26 @@ impl GraphCutSegmenter {
                 }
                 // With positive clicks the object is what connects to them (a wrong part of the old mask
                 // goes); with only negative ones, what is left of the old mask.
-                self.rounds(&rgb, w, h, fixed, label, None, pos.is_empty(), &pos, &neg)
+                let attempt = |seed: f32| {
+                    let label = (0..w * h)
+                        .map(|i| near_any(i % w, i / w, &pos, seed) || kept.as_ref().is_some_and(|k| k[i]))
+                        .collect();
+                    self.rounds(&rgb, w, h, fixed.clone(), label, None, pos.is_empty(), &pos, &neg)
+                };
+                // A thin object (a banana, a pen) fills little of the first model's disk, whose colours
+                // are then mostly the background's: the cut takes in the scene around it. Such a mask is
+                // no hand-held object, so the disk is shrunk until the cut is one (or kept if none is).
+                let first = attempt(cfg.seed_radius * diag)?;
+                if pos.is_empty() || !swallows_the_scene(&first) {
+                    return Ok(first);
+                }
+                for shrink in [2.0, 4.0] {
+                    let smaller = attempt(cfg.seed_radius * diag / shrink)?;
+                    if !swallows_the_scene(&smaller) {
+                        return Ok(smaller);
+                    }
+                }
+                Ok(first)
             }
         }
     }
@@ -240,6 +254,20 @@ impl GraphCutSegmenter {
         let data = super::distance::connected_to(&label, w, h, &seeds);
         Ok(Mask { width: w, height: h, data })
     }
+}
+
+/// Whether a mask is the scene rather than an object in it: over a third of the frame and reaching
+/// (to within a few pixels of the fixed border) at least three of its four sides. An object held
+/// close to the camera may fill much of the frame or run off one or two sides, not wrap around.
+fn swallows_the_scene(mask: &Mask) -> bool {
+    let (w, h) = (mask.width, mask.height);
+    if mask.area() * 3 <= w * h {
+        return false;
+    }
+    let Some((x0, y0, x1, y1)) = mask.bounding_box() else { return false };
+    let near = 4;
+    let sides = [x0 <= near, y0 <= near, x1 + near + 1 >= w, y1 + near + 1 >= h];
+    sides.iter().filter(|s| **s).count() >= 3
 }
 
 /// How far from a negative click the patch of its colour reaches.
@@ -424,4 +452,57 @@ fn cut(
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A thin yellow bar across a mottled olive floor strewn with coloured tiles: a banana on the
+    /// scan's ground. The bar is narrower than the first model's disk around a click on it.
+    fn thin_bar_scene() -> (RgbImage, Mask) {
+        let (w, h) = (320u32, 240u32);
+        let on_bar = |x: u32, y: u32| {
+            let d = (f64::from(y) - 60.0 - 0.5 * f64::from(x)).abs() / 1.25f64.sqrt();
+            (60..260).contains(&x) && d < 4.0
+        };
+        let image = RgbImage::from_fn(w, h, |x, y| {
+            if on_bar(x, y) {
+                return image::Rgb([205, 185, 40 + ((x * 3 + y * 5) % 25) as u8]);
+            }
+            let tile = (x / 40 + 3 * (y / 40)) % 5;
+            if (x % 40) > 8 && (y % 40) > 8 && tile < 2 {
+                let c = [[40, 200, 160], [160, 90, 200]][tile as usize];
+                return image::Rgb(c.map(|v: u8| v.saturating_add(((x * 7 + y * 13) % 20) as u8)));
+            }
+            let n = ((x * 37 + y * 91) % 29) as u8;
+            image::Rgb([120 + n, 110 + n, 70 + n / 2])
+        });
+        let data = (0..w * h).map(|i| on_bar(i % w, i / w)).collect();
+        (image, Mask { width: w as usize, height: h as usize, data })
+    }
+
+    #[test]
+    fn a_click_on_a_thin_object_does_not_take_in_the_floor_around_it() {
+        let (image, truth) = thin_bar_scene();
+        let click = Click { x: 160.0, y: 140.0, positive: true };
+        assert!(truth.data[140 * 320 + 160], "the click is on the bar");
+        let mask = GraphCutSegmenter::default().segment(&image, &[click], None).expect("segment");
+        assert!(mask.iou(&truth) > 0.8, "IoU {} (area {} of {})", mask.iou(&truth), mask.area(), truth.area());
+    }
+
+    #[test]
+    fn a_mask_that_wraps_the_frame_is_the_scene_and_a_large_close_object_is_not() {
+        let frame = |f: &dyn Fn(usize, usize) -> bool| Mask {
+            width: 100,
+            height: 80,
+            data: (0..8000).map(|i| f(i % 100, i / 100)).collect(),
+        };
+        // Everything but a hole where the object is.
+        assert!(swallows_the_scene(&frame(&|x, y| !(40..60).contains(&x) || !(30..50).contains(&y))));
+        // A close object running off the bottom and left: half the frame, two sides.
+        assert!(!swallows_the_scene(&frame(&|x, y| x < 60 && y > 20)));
+        // A small object away from the sides.
+        assert!(!swallows_the_scene(&frame(&|x, y| (40..60).contains(&x) && (30..50).contains(&y))));
+    }
 }
