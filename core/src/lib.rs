@@ -3,6 +3,7 @@
 //! Data flows one way: scan folder -> (masks, matches) -> optimiser -> mesh + poses -> export / eval.
 //! This crate knows nothing of any UI; the CLI (`fmov`) and the studio both drive it.
 
+pub mod atomic_file;
 pub mod camera;
 pub mod eval;
 pub mod field;

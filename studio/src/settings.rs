@@ -25,10 +25,8 @@ pub fn save(studio_folder: &Path, settings: &Settings) -> Result<(), String> {
     let target = path(studio_folder);
     let error = |e: &dyn std::fmt::Display| format!("{}: {e}", target.display());
     std::fs::create_dir_all(studio_folder).map_err(|e| error(&e))?;
-    let tmp = target.with_extension("json.tmp");
     let json = serde_json::to_vec_pretty(settings).map_err(|e| error(&e))?;
-    std::fs::write(&tmp, json).map_err(|e| error(&e))?;
-    std::fs::rename(&tmp, &target).map_err(|e| error(&e))
+    fmov_core::atomic_file::write(&target, &json).map_err(|e| error(&e))
 }
 
 #[cfg(test)]

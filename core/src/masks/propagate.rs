@@ -113,17 +113,19 @@ fn write_mask(scan: &Scan, i: usize, mask: &Mask) -> Result<(), PropagateError> 
     let dir = scan.root.join("masks");
     std::fs::create_dir_all(&dir).map_err(|source| PropagateError::Io { path: dir.clone(), source })?;
     let path = dir.join(format!("{}.png", scan.frames[i].stem));
-    let tmp = dir.join(format!(".{}.png.partial", scan.frames[i].stem));
+    let mut png = std::io::Cursor::new(Vec::new());
     mask.to_grey()
-        .save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| PropagateError::Io { path: tmp.clone(), source: std::io::Error::other(e) })?;
+        .write_to(&mut png, image::ImageFormat::Png)
+        .map_err(|e| PropagateError::Io { path: path.clone(), source: std::io::Error::other(e) })?;
+    crate::atomic_file::write(&path, png.get_ref())
+        .map_err(|source| PropagateError::Io { path: path.clone(), source })?;
     // A mask written as .jpg earlier would shadow the new one: remove it.
     if let Some(old) = &scan.frames[i].mask
         && old != &path
     {
         let _ = std::fs::remove_file(old);
     }
-    std::fs::rename(&tmp, &path).map_err(|source| PropagateError::Io { path, source })
+    Ok(())
 }
 
 /// Makes `frame` a keyframe with `clicks`, segments it and propagates its mask both ways up to the

@@ -139,10 +139,8 @@ impl MatchSet {
     pub fn write(&self, path: &Path) -> Result<(), MatchError> {
         let text = serde_json::to_string(self)
             .map_err(|e| MatchError::Invalid { path: path.to_path_buf(), reason: e.to_string() })?;
-        // Written beside and renamed, so that an interrupted write never leaves half a file.
-        let tmp = path.with_extension("json.partial");
-        std::fs::write(&tmp, text).map_err(|source| MatchError::Io { path: tmp.clone(), source })?;
-        std::fs::rename(&tmp, path).map_err(|source| MatchError::Io { path: path.to_path_buf(), source })
+        crate::atomic_file::write(path, text.as_bytes())
+            .map_err(|source| MatchError::Io { path: path.to_path_buf(), source })
     }
 
     /// Reads `matches.json` of `scan`; None when there is none. A file made for other frames is an error.

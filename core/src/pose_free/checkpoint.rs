@@ -80,9 +80,7 @@ pub fn save(path: &Path, trainer: &TrainerState, progressive: &Progressive) -> R
     checkpoint::save(path, trainer)?;
     let io = |source| checkpoint::CheckpointError::Io { path: sidecar(path), source };
     let json = serde_json::to_vec(progressive).map_err(|e| io(std::io::Error::other(e)))?;
-    let tmp = sidecar(path).with_extension("json.tmp");
-    std::fs::write(&tmp, json).map_err(io)?;
-    std::fs::rename(&tmp, sidecar(path)).map_err(io)?;
+    crate::atomic_file::write(&sidecar(path), &json).map_err(io)?;
     Ok(())
 }
 

@@ -8,7 +8,7 @@ use crate::field::fields::Fields;
 use crate::field::grid::Grid;
 use crate::field::mlp::Mlp;
 use serde::{Deserialize, Serialize};
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -67,12 +67,10 @@ pub fn save(path: &Path, state: &TrainerState) -> Result<(), CheckpointError> {
         occupancy_cells: state.occupancy_cells,
     };
     let json = serde_json::to_vec(&header).map_err(|e| io(std::io::Error::other(e)))?;
-    let tmp = path.with_extension("tmp");
-    {
-        let mut w = std::io::BufWriter::new(std::fs::File::create(&tmp).map_err(io)?);
-        w.write_all(MAGIC).map_err(io)?;
-        w.write_all(&(json.len() as u64).to_le_bytes()).map_err(io)?;
-        w.write_all(&json).map_err(io)?;
+    crate::atomic_file::write_with(path, |w| {
+        w.write_all(MAGIC)?;
+        w.write_all(&(json.len() as u64).to_le_bytes())?;
+        w.write_all(&json)?;
         let f = &state.fields;
         let mut arrays: Vec<&[f32]> = vec![&f.sdf.data, &f.colour.data, &f.mlp.params];
         for a in &state.adam {
@@ -81,14 +79,13 @@ pub fn save(path: &Path, state: &TrainerState) -> Result<(), CheckpointError> {
         }
         for array in arrays {
             for v in array {
-                w.write_all(&v.to_le_bytes()).map_err(io)?;
+                w.write_all(&v.to_le_bytes())?;
             }
         }
         let bits: Vec<u8> = state.occupancy.iter().map(|&b| u8::from(b)).collect();
-        w.write_all(&bits).map_err(io)?;
-        w.flush().map_err(io)?;
-    }
-    std::fs::rename(&tmp, path).map_err(io)
+        w.write_all(&bits)
+    })
+    .map_err(io)
 }
 
 pub fn load(path: &Path) -> Result<TrainerState, CheckpointError> {
