@@ -5,14 +5,18 @@ mod common;
 
 use common::{bundled_mesh, first_frames, synthetic_scan};
 use fmov_core::matching::builtin::BuiltinMatcher;
-use fmov_core::matching::{MATCHES_FILE, MatchConfig, MatchSet, match_scan};
+use fmov_core::matching::sift::SiftMatcher;
+use fmov_core::matching::tracks::{TrackConfig, track_matches};
+use fmov_core::matching::{MATCHES_FILE, Match, MatchConfig, MatchError, MatchFrame, MatchSet, Matcher, match_scan};
 use fmov_core::synth::SynthOptions;
 use fmov_core::synth::raster::{GBuffer, rasterise};
 use nalgebra::{Point2, Point3};
+use std::collections::HashMap;
 use std::sync::atomic::AtomicBool;
 
 /// Where the ground truth puts pixel `a` of frame `fa` in frame `fb`: the exact viewing ray of `a`
-/// intersected with the triangles the rasteriser saw around that pixel (the nearest hit).
+/// intersected with the triangles the rasteriser saw around that pixel (the nearest hit), or else with
+/// the plane of the one at that pixel.
 fn true_position(
     scan: &fmov_core::scan::Scan,
     mesh: &fmov_core::mesh::TriMesh,
@@ -25,34 +29,36 @@ fn true_position(
     let w = g.width as i64;
     let (x, y) = (a[0].round() as i64, a[1].round() as i64);
     let dir = scan.camera.unproject(Point2::new(f64::from(a[0]), f64::from(a[1])));
-    let mut nearest: Option<f64> = None;
-    for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
-        let (px, py) = (x + dx, y + dy);
-        if px < 0 || py < 0 || px >= w || py >= i64::from(g.height) {
-            continue;
-        }
-        let t = g.triangle[(py * w + px) as usize];
-        if t == u32::MAX {
-            continue;
-        }
+    // Moeller-Trumbore from the camera centre: (u, v, distance along the ray) of the triangle's plane.
+    let hit = |t: u32| -> Option<(f64, f64, f64)> {
         let [i, j, k] = mesh.triangles[t as usize].map(|v| poses[fa] * mesh.positions[v as usize]);
-        // Moeller-Trumbore from the camera centre.
         let (e1, e2) = (j - i, k - i);
         let p = dir.cross(&e2);
         let det = e1.dot(&p);
         if det.abs() < 1e-15 {
-            continue;
+            return None;
         }
         let s = -i.coords;
-        let u = s.dot(&p) / det;
         let q = s.cross(&e1);
-        let v = dir.dot(&q) / det;
-        let dist = e2.dot(&q) / det;
-        let slack = 1e-6;
-        if u >= -slack && v >= -slack && u + v <= 1.0 + slack && dist > 0.0 && nearest.is_none_or(|n| dist < n) {
-            nearest = Some(dist);
-        }
-    }
+        Some((s.dot(&p) / det, dir.dot(&q) / det, e2.dot(&q) / det))
+    };
+    let at = |px: i64, py: i64| {
+        (px >= 0 && py >= 0 && px < w && py < i64::from(g.height))
+            .then(|| g.triangle[(py * w + px) as usize])
+            .filter(|&t| t != u32::MAX)
+    };
+    let slack = 1e-6;
+    let nearest = (-1..=1)
+        .flat_map(|dx| (-1..=1).map(move |dy| (x + dx, y + dy)))
+        .filter_map(|(px, py)| at(px, py))
+        .filter_map(hit)
+        .filter(|&(u, v, d)| u >= -slack && v >= -slack && u + v <= 1.0 + slack && d > 0.0)
+        .map(|(_, _, d)| d)
+        .min_by(f64::total_cmp)
+        // Where the mesh's triangles are much smaller than a pixel, the one the exact ray hits need not
+        // be one rasterised at the pixel centres around it: the plane of the nearest pixel's triangle
+        // stands in for the surface there.
+        .or_else(|| at(x, y).and_then(hit).map(|(_, _, d)| d).filter(|&d| d > 0.0));
     let p_cam = Point3::from(dir * nearest?);
     scan.camera.project(&(poses[fb] * poses[fa].inverse_transform_point(&p_cam)))
 }
@@ -62,6 +68,8 @@ struct Accuracy {
     /// Per gap (index 0 unused): matches within 3 px, all matches, and the matches of each pair.
     within: Vec<(usize, usize)>,
     per_pair: Vec<Vec<usize>>,
+    /// Per gap: each match's distance from the truth, in pixels (where the truth is known).
+    errors: Vec<Vec<f64>>,
 }
 
 impl Accuracy {
@@ -81,20 +89,33 @@ impl Accuracy {
         let medians: Vec<String> = gaps.clone().map(|g| self.median(g).to_string()).collect();
         let within: Vec<String> =
             gaps.map(|g| format!("{:.1}", 100.0 * self.within[g].0 as f64 / self.within[g].1.max(1) as f64)).collect();
+        let quantiles: Vec<String> = (1..self.errors.len())
+            .map(|g| {
+                let mut e = self.errors[g].clone();
+                e.sort_by(f64::total_cmp);
+                let q = |f: f64| e.get((f * e.len() as f64) as usize).copied().unwrap_or(f64::NAN);
+                format!("{:.2}/{:.2}/{:.1}", q(0.25), q(0.5), q(0.9))
+            })
+            .collect();
         format!(
-            "{:.1} % within 3 px; by gap: median matches per pair {}, % within 3 px {}",
+            "{:.1} % within 3 px; by gap: median matches per pair {}, % within 3 px {}; error px q25/q50/q90 {}",
             100.0 * self.fraction(),
             medians.join(" / "),
-            within.join(" / ")
+            within.join(" / "),
+            quantiles.join(" , ")
         )
     }
 }
 
 /// Matches a scan with the built-in matcher and checks every match against the ground truth.
 fn measure(scan: &fmov_core::scan::Scan, interval: usize) -> Accuracy {
-    let mut matcher = BuiltinMatcher::new(interval);
+    measure_with(scan, &mut BuiltinMatcher::new(interval), interval)
+}
+
+/// [`measure`] with any matcher.
+fn measure_with(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, interval: usize) -> Accuracy {
     let config = MatchConfig { interval, ..MatchConfig::default() };
-    let set = match_scan(scan, &mut matcher, &config, &mut |_, _| {}, &AtomicBool::new(false)).expect("matches");
+    let set = match_scan(scan, matcher, &config, &mut |_, _| {}, &AtomicBool::new(false)).expect("matches");
 
     // Stored and read back as the training will read it.
     set.write(&scan.root.join(MATCHES_FILE)).expect("write");
@@ -104,14 +125,22 @@ fn measure(scan: &fmov_core::scan::Scan, interval: usize) -> Accuracy {
     let poses = scan.gt_poses().expect("gt").expect("gt poses");
     let mesh = fmov_core::mesh::TriMesh::load(&scan.gt_mesh_path().expect("gt mesh")).expect("load gt mesh");
     let buffers: Vec<GBuffer> = poses.iter().map(|p| rasterise(&mesh, p, &scan.camera.intrinsics)).collect();
-    let mut out = Accuracy { within: vec![(0, 0); interval + 1], per_pair: vec![Vec::new(); interval + 1] };
+    let mut out = Accuracy {
+        within: vec![(0, 0); interval + 1],
+        per_pair: vec![Vec::new(); interval + 1],
+        errors: vec![Vec::new(); interval + 1],
+    };
     for pair in &set.pairs {
         let gap = pair.b - pair.a;
         out.per_pair[gap].push(pair.matches.len());
         for m in &pair.matches {
             out.within[gap].1 += 1;
             let truth = true_position(scan, &mesh, &buffers[pair.a], &poses, pair.a, pair.b, m.a);
-            if truth.is_some_and(|t| (t - Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).norm() <= 3.0) {
+            let error = truth.map(|t| (t - Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).norm());
+            if let Some(e) = error {
+                out.errors[gap].push(e);
+            }
+            if error.is_some_and(|e| e <= 3.0) {
                 out.within[gap].0 += 1;
             }
         }
@@ -154,6 +183,62 @@ fn match_accuracy_on_the_shared_objects() {
         let accuracy = measure(&scan, 5);
         println!("{object}: {:.1} s (with the check), {}", start.elapsed().as_secs_f64(), accuracy.report());
     }
+}
+
+/// The feature tracks alone, to tell their share of the errors from SIFT's.
+#[derive(Default)]
+struct TracksOnly {
+    interval: usize,
+    tracked: HashMap<(usize, usize), Vec<Match>>,
+}
+
+impl Matcher for TracksOnly {
+    fn name(&self) -> String {
+        "klt tracks".into()
+    }
+
+    fn prepare(&mut self, frames: &[MatchFrame]) -> Result<(), MatchError> {
+        self.tracked = track_matches(frames, self.interval, &TrackConfig::default())?;
+        Ok(())
+    }
+
+    fn match_pair(&self, a: &MatchFrame, b: &MatchFrame) -> Result<Vec<Match>, MatchError> {
+        Ok(self.tracked.get(&(a.index, b.index)).cloned().unwrap_or_default())
+    }
+}
+
+/// The README's figures for the Blender scan (another renderer, JPEG frames, a small plain bottle),
+/// with the two sources of the built-in matcher also measured alone.
+/// `cargo test --release -p fmov-core --test matching -- --ignored --nocapture blender`
+#[test]
+#[ignore = "a benchmark on ../shared/data/scans/006_mustard_blender (a minute); run by hand"]
+fn match_accuracy_on_the_blender_scan() {
+    let shared =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/scans/006_mustard_blender");
+    if !shared.is_dir() {
+        println!("{}: not found", shared.display());
+        return;
+    }
+    // A copy: measuring writes matches.json into the scan.
+    let dir = tempfile::tempdir().expect("tempdir");
+    for sub in ["frames", "masks", "gt"] {
+        std::fs::create_dir_all(dir.path().join(sub)).expect("mkdir");
+        for entry in std::fs::read_dir(shared.join(sub)).expect("read shared scan") {
+            let path = entry.expect("entry").path();
+            std::fs::copy(&path, dir.path().join(sub).join(path.file_name().expect("name"))).expect("copy");
+        }
+    }
+    std::fs::copy(shared.join("camera.json"), dir.path().join("camera.json")).expect("copy camera");
+    let scan = fmov_core::scan::Scan::open(dir.path()).expect("open");
+    let interval = 5;
+    let start = std::time::Instant::now();
+    println!("built-in: {}", measure(&scan, interval).report());
+    println!("sift only: {}", measure_with(&scan, &mut SiftMatcher::default(), interval).report());
+    println!(
+        "tracks only: {}",
+        measure_with(&scan, &mut TracksOnly { interval, ..TracksOnly::default() }, interval).report()
+    );
+    println!("{:.1} s", start.elapsed().as_secs_f64());
 }
 
 #[test]
