@@ -164,12 +164,16 @@ fn matches_are_many_and_land_where_the_ground_truth_puts_them() {
 }
 
 /// The README's table: every shared YCB object, 100 frames, occluder and moving camera.
-/// `cargo test --release -p fmov-core --test matching -- --ignored --nocapture`
+/// `[FMOV_MATCH_OBJECTS=004_sugar_box,...] cargo test --release -p fmov-core --test matching -- --ignored --nocapture`
 #[test]
 #[ignore = "a benchmark over the shared YCB meshes (minutes); run by hand"]
 fn match_accuracy_on_the_shared_objects() {
     let shared = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/ycb");
-    for object in ["005_tomato_soup_can", "003_cracker_box", "004_sugar_box", "006_mustard_bottle", "011_banana"] {
+    // FMOV_MATCH_OBJECTS=a,b measures only those.
+    let only = std::env::var("FMOV_MATCH_OBJECTS").ok();
+    let chosen = |o: &str| only.as_ref().is_none_or(|list| list.split(',').any(|x| x == o));
+    let objects = ["005_tomato_soup_can", "003_cracker_box", "004_sugar_box", "006_mustard_bottle", "011_banana"];
+    for object in objects.into_iter().filter(|o| chosen(o)) {
         let Ok(mesh) = fmov_core::mesh::TriMesh::load(&shared.join(object).join("mesh.obj")) else {
             println!("{object}: not found under {}", shared.display());
             continue;

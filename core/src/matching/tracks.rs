@@ -18,7 +18,9 @@ use std::collections::HashMap;
 pub struct TrackConfig {
     /// Corners seeded per frame, at most.
     pub max_corners: usize,
-    /// Minimum distance between seeded corners, in pixels.
+    /// Minimum distance between seeded corners, in pixels. 3 rather than 5 (with up to 2000 corners,
+    /// not 600) gives the sugar box 168 / 127 / 102 / 89 / 74 matches per pair at gaps 1-5 instead of
+    /// 123 / 95 / 76 / 66 / 58, at the same accuracy; 2 would add a little more, of ever closer tracks.
     pub min_distance: usize,
     /// Corner response relative to the frame's strongest corner.
     pub quality: f32,
@@ -47,8 +49,8 @@ pub struct TrackConfig {
 impl Default for TrackConfig {
     fn default() -> Self {
         Self {
-            max_corners: 600,
-            min_distance: 5,
+            max_corners: 2000,
+            min_distance: 3,
             quality: 0.01,
             max_forward_backward_px: 0.3,
             max_length: 6,
