@@ -39,8 +39,8 @@ pub struct TrackConfig {
     /// 21 x 21 pixels, and on an object only a few windows across that window spans surface whose
     /// image motion differs (foreshortening as it turns) or has too little texture, and the track
     /// drifts: on the Blender mustard (an object 60-120 px wide moving 18 px a frame) the tracks were
-    /// 85 / 50 / 21 % within 3 px of the truth at gaps 1 / 2 / 3 at 1x, 95 / 90 % at 2x. On the
-    /// synthetic scans 2x also helps (mustard 94.3 -> 97.1 % within 3 px over gaps 1-5). The eigenvalue
+    /// 85 / 50 / 21 % within 3 px of the truth at gaps 1 / 2 / 3 at 1x, 94 / 90 % at gaps 1 / 2 at 2x. On the
+    /// synthetic scans 2x also helps (mustard 94.3 -> 96.9 % within 3 px over gaps 1-5). The eigenvalue
     /// threshold of LK stays kornia's, which at 2x (gradients halve) rejects the weakest corners: with
     /// it scaled down to match, the drift came back (88 % within 3 px on the Blender scan).
     pub upsample: usize,
@@ -295,6 +295,7 @@ fn refine_direct(
     }
     Ok(())
 }
+
 #[cfg(test)]
 mod tests {
     use super::*;
