@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{first_frames, synthetic_scan};
+use common::{copy_tree, first_frames, synthetic_scan};
 use fmov_core::masks::propagate::{Keyframes, masks_from_clicks};
 use fmov_core::masks::segment::GraphCutSegmenter;
 use fmov_core::masks::track::BuiltinTracker;
@@ -230,17 +230,5 @@ fn shared_scans_iou_table() {
     println!("| scan | clicks | mean IoU | worst frame | per frame |\n|---|---|---|---|---|");
     for r in rows {
         println!("{r}");
-    }
-}
-
-fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
-    if from.is_dir() {
-        std::fs::create_dir_all(to).expect("mkdir");
-        for e in std::fs::read_dir(from).expect("list") {
-            let e = e.expect("entry");
-            copy_tree(&e.path(), &to.join(e.file_name()));
-        }
-    } else {
-        std::fs::copy(from, to).expect("copy");
     }
 }

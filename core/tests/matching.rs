@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{bundled_mesh, first_frames, synthetic_scan};
+use common::{bundled_mesh, copy_tree, first_frames, synthetic_scan};
 use fmov_core::matching::builtin::BuiltinMatcher;
 use fmov_core::matching::sift::SiftMatcher;
 use fmov_core::matching::tracks::{TrackConfig, track_matches};
@@ -225,14 +225,7 @@ fn match_accuracy_on_the_blender_scan() {
     }
     // A copy: measuring writes matches.json into the scan.
     let dir = tempfile::tempdir().expect("tempdir");
-    for sub in ["frames", "masks", "gt"] {
-        std::fs::create_dir_all(dir.path().join(sub)).expect("mkdir");
-        for entry in std::fs::read_dir(shared.join(sub)).expect("read shared scan") {
-            let path = entry.expect("entry").path();
-            std::fs::copy(&path, dir.path().join(sub).join(path.file_name().expect("name"))).expect("copy");
-        }
-    }
-    std::fs::copy(shared.join("camera.json"), dir.path().join("camera.json")).expect("copy camera");
+    copy_tree(&shared, dir.path());
     let scan = fmov_core::scan::Scan::open(dir.path()).expect("open");
     let interval = 5;
     let start = std::time::Instant::now();

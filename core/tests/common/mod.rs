@@ -32,3 +32,16 @@ pub fn first_frames(scan: fmov_core::scan::Scan, n: usize) -> fmov_core::scan::S
     fmov_core::scan::write_poses(&scan.root.join("gt/poses.json"), &poses).expect("poses");
     fmov_core::scan::Scan::open(&scan.root).expect("reopen")
 }
+
+/// Copies a file or a folder tree (a scan) to `to`.
+pub fn copy_tree(from: &std::path::Path, to: &std::path::Path) {
+    if from.is_dir() {
+        std::fs::create_dir_all(to).expect("mkdir");
+        for e in std::fs::read_dir(from).expect("list") {
+            let e = e.expect("entry");
+            copy_tree(&e.path(), &to.join(e.file_name()));
+        }
+    } else {
+        std::fs::copy(from, to).expect("copy");
+    }
+}
