@@ -65,7 +65,8 @@ fn true_position(
 
 /// How many matches a scan's pairs have and how many land within 3 px of the truth, by gap.
 struct Accuracy {
-    /// Per gap (index 0 unused): matches within 3 px, all matches, and the matches of each pair.
+    /// Per gap (index 0 unused): matches within 3 px, all matches, and the matches of each pair (a
+    /// pair dropped for too few matches as 0).
     within: Vec<(usize, usize)>,
     per_pair: Vec<Vec<usize>>,
     /// Per gap: each match's distance from the truth, in pixels (where the truth is known).
@@ -130,9 +131,13 @@ fn measure_with(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, interva
         per_pair: vec![Vec::new(); interval + 1],
         errors: vec![Vec::new(); interval + 1],
     };
+    // Every pair within the interval counts, a dropped one (too few matches left) as 0.
+    let n = scan.len();
+    for gap in 1..=interval.min(n.saturating_sub(1)) {
+        out.per_pair[gap] = (0..n - gap).map(|a| set.pair(a, a + gap).map_or(0, |p| p.matches.len())).collect();
+    }
     for pair in &set.pairs {
         let gap = pair.b - pair.a;
-        out.per_pair[gap].push(pair.matches.len());
         for m in &pair.matches {
             out.within[gap].1 += 1;
             let truth = true_position(scan, &mesh, &buffers[pair.a], &poses, pair.a, pair.b, m.a);

@@ -7,11 +7,13 @@
 
 pub mod builtin;
 pub mod epipolar;
+pub mod local;
 pub mod sift;
 pub mod tracks;
 
 use crate::scan::{Scan, ScanError};
 use epipolar::{RansacConfig, ransac_fundamental};
+use local::LocalConfig;
 use nalgebra::Point2;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -173,6 +175,8 @@ pub struct MatchConfig {
     /// Match each frame with the next `interval` frames.
     pub interval: usize,
     pub ransac: RansacConfig,
+    /// After the epipolar check, matches that disagree with their neighbours are dropped (None: kept).
+    pub local: Option<LocalConfig>,
     /// A pair with fewer epipolar inliers is dropped: eight points always fit some fundamental
     /// matrix, so a handful of "inliers" proves nothing.
     pub min_inliers: usize,
@@ -180,7 +184,7 @@ pub struct MatchConfig {
 
 impl Default for MatchConfig {
     fn default() -> Self {
-        Self { interval: 10, ransac: RansacConfig::default(), min_inliers: 20 }
+        Self { interval: 10, ransac: RansacConfig::default(), local: Some(LocalConfig::default()), min_inliers: 20 }
     }
 }
 
@@ -234,7 +238,7 @@ pub fn match_scan(
             .into_par_iter()
             .map(|b| {
                 let raw = matcher.match_pair(&frames[a], &frames[b])?;
-                let mut matches = verify(&frames[a], &frames[b], raw, &config.ransac);
+                let mut matches = verify(&frames[a], &frames[b], raw, config);
                 if matches.len() < config.min_inliers {
                     matches.clear();
                 }
@@ -254,12 +258,19 @@ pub fn match_scan(
     })
 }
 
-/// Keeps the matches inside both masks that agree with the pair's epipolar geometry.
-fn verify(a: &MatchFrame, b: &MatchFrame, raw: Vec<Match>, ransac: &RansacConfig) -> Vec<Match> {
+/// Keeps the matches inside both masks that agree with the pair's epipolar geometry (and with their
+/// neighbours, where `config.local` says so).
+fn verify(a: &MatchFrame, b: &MatchFrame, raw: Vec<Match>, config: &MatchConfig) -> Vec<Match> {
+    let ransac = &config.ransac;
     let inside: Vec<Match> =
         raw.into_iter().filter(|m| a.in_mask(m.a[0], m.a[1]) && b.in_mask(m.b[0], m.b[1])).collect();
     let pa: Vec<Point2<f64>> = inside.iter().map(|m| Point2::new(f64::from(m.a[0]), f64::from(m.a[1]))).collect();
     let pb: Vec<Point2<f64>> = inside.iter().map(|m| Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).collect();
     let seed = ransac.seed ^ ((a.index as u64) << 32 | b.index as u64);
-    ransac_fundamental(&pa, &pb, &RansacConfig { seed, ..*ransac }).into_iter().map(|i| inside[i]).collect()
+    let epipolar: Vec<Match> =
+        ransac_fundamental(&pa, &pb, &RansacConfig { seed, ..*ransac }).into_iter().map(|i| inside[i]).collect();
+    match &config.local {
+        Some(local) => local::consistent(&epipolar, local).into_iter().map(|i| epipolar[i]).collect(),
+        None => epipolar,
+    }
 }
