@@ -47,11 +47,13 @@ pub fn consistent(matches: &[Match], config: &LocalConfig) -> Vec<usize> {
                     .map(|(j, m)| ((m.a[0] - p[0]).powi(2) + (m.a[1] - p[1]).powi(2), j)),
             );
             order.select_nth_unstable_by(k - 1, |x, y| x.0.total_cmp(&y.0));
-            let mut near: Vec<usize> = order[..k].iter().map(|&(_, j)| j).collect();
+            let near: Vec<usize> = order[..k].iter().map(|&(_, j)| j).collect();
             let Some(first) = fit_affine(matches, &near, p) else { return true };
-            near.sort_by(|&x, &y| first.residual(&matches[x], p).total_cmp(&first.residual(&matches[y], p)));
-            near.truncate(refit);
-            let Some(map) = fit_affine(matches, &near, p) else { return true };
+            // Each neighbour's residual once, then the best `refit` of them.
+            let mut scored: Vec<(f64, usize)> = near.iter().map(|&j| (first.residual(&matches[j], p), j)).collect();
+            scored.sort_by(|x, y| x.0.total_cmp(&y.0));
+            let best: Vec<usize> = scored[..refit].iter().map(|&(_, j)| j).collect();
+            let Some(map) = fit_affine(matches, &best, p) else { return true };
             map.residual(&matches[i], p) <= config.max_residual_px
         })
         .collect()
