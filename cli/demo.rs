@@ -52,6 +52,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         steps: None,
         log_every: 0,
         config: None,
+        trace_poses: None,
         method: Default::default(),
         output: Default::default(),
     })?;

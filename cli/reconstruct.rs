@@ -63,6 +63,11 @@ pub struct Args {
     /// JSON file of training settings overriding the preset's (any subset of report.json's "settings").
     #[arg(long)]
     pub(crate) config: Option<PathBuf>,
+    /// Pose-free: after each frame joins progressive training, append one JSON line to this file
+    /// with every added frame's virtual pose at that moment, to follow where a run loses track
+    /// (`tests/tools/trace_vs_gt.py` compares it with a scan's ground truth).
+    #[arg(long)]
+    pub(crate) trace_poses: Option<PathBuf>,
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
@@ -217,6 +222,12 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
     if let Some(steps) = args.steps {
         config.steps_per_group = steps.max(1);
     }
+    let mut trace = match &args.trace_poses {
+        Some(path) => Some(std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("--trace-poses: creating {}", path.display()))?,
+        )),
+        None => None,
+    };
     let cancel = std::sync::Arc::new(AtomicBool::new(false));
     let flag = cancel.clone();
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
@@ -246,6 +257,12 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
         }
         Progress::Warning(w) => bar.suspend(|| eprintln!("{w}")),
         Progress::Frames(f) => bar.suspend(|| {
+            if let Some(file) = trace.as_mut()
+                && let Err(e) = write_trace(file, &f)
+            {
+                eprintln!("--trace-poses: {e}; no more lines are written");
+                trace = None;
+            }
             eprintln!("frame {} of {}: colour {:.3}, match {:.1} px", f.added, f.total, f.colour_l1, f.match_px)
         }),
     };
@@ -326,4 +343,22 @@ fn ranges(frames: &[usize]) -> String {
         i = j + 1;
     }
     parts.join(", ")
+}
+
+/// One line of `--trace-poses`: `{"added": N, "poses": [[frame, rotation (3x3, column-major),
+/// translation], ...]}`, object (normalised units) -> ray camera, flushed so that a run stopped
+/// part-way keeps what it traced.
+fn write_trace(file: &mut impl std::io::Write, frames: &fmov_core::reconstruct::FramesProgress) -> std::io::Result<()> {
+    let poses: Vec<_> = frames
+        .virtual_poses
+        .iter()
+        .enumerate()
+        .filter_map(|(f, pose)| {
+            let pose = pose.as_ref()?;
+            let rotation = pose.rotation.to_rotation_matrix();
+            Some(serde_json::json!([f, rotation.matrix().as_slice(), pose.translation.vector.as_slice()]))
+        })
+        .collect();
+    writeln!(file, "{}", serde_json::json!({ "added": frames.added, "poses": poses }))?;
+    file.flush()
 }

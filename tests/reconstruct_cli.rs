@@ -68,9 +68,32 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     let gt_mesh = fmov_core::mesh::TriMesh::load(&scan.join("gt/mesh.ply")).expect("gt mesh");
     let (lo, hi) = gt_mesh.bounds();
     let size_mm = format!("{:.3}", 1000.0 * (hi - lo).amax());
-    let o =
-        fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--preset", "fast", "--object-size", &size_mm]);
+    let trace = dir.path().join("trace.jsonl");
+    let o = fmov(&[
+        "reconstruct",
+        path_str(&scan),
+        "--out",
+        path_str(&out),
+        "--preset",
+        "fast",
+        "--object-size",
+        &size_mm,
+        "--trace-poses",
+        path_str(&trace),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
+    // One line per frame as it joined, holding every frame added by then.
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&trace)
+        .expect("trace")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    assert_eq!(lines.len(), 40);
+    for (i, line) in lines.iter().enumerate() {
+        let poses = line["poses"].as_array().expect("poses");
+        assert_eq!((line["added"].as_u64(), poses.len()), (Some(i as u64 + 1), i + 1));
+        assert_eq!(poses[i][1].as_array().map(Vec::len), Some(9), "a 3 x 3 rotation");
+    }
     for f in ["mesh.glb", "mesh.ply", "mesh_textured.glb", "poses.json", "virtual_poses.json", "report.json"] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
@@ -84,7 +107,7 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     }
     let virtual_poses: serde_json::Value = read_json(&out.join("virtual_poses.json"));
     assert_eq!(virtual_poses["frames"].as_array().map(Vec::len), Some(40));
-    // Measured (release, AMD EPYC): auc_ate 8.27, rpe_r 0.97 deg, hd_rmse 2.09 mm in 118 s.
+    // Measured (release, AMD EPYC): auc_ate 8.07, rpe_r 1.05 deg, hd_rmse 2.09 mm in 142 s.
     const AUC_MIN: f64 = 6.5;
     const RPE_R_MAX: f64 = 2.0;
     const HD_MAX: f64 = 5.0;

@@ -82,6 +82,11 @@ pub struct PoseFreeConfig {
     /// Its cost: the 100-frame occluded mustard, which kept track to the end without it, loses its
     /// frames after ~76 with it (README, pose-free figures).
     pub pin_after: usize,
+    /// At a shape reset, every frame added so far stays where it is for the rest of progressive
+    /// training: their poses came from the trained shape, and the fresh one is too weak to revise
+    /// them (without it, on the 100-frame occluded can, the 40 steps after a reset moved the frames
+    /// of the window by up to 12 degrees, and the next ones ran away).
+    pub pin_at_reset: bool,
     pub pose_lr: f32,
     pub pose_mlp: PoseMlpConfig,
     /// The real-camera refinement (off: the "VC only" ablation).
@@ -146,6 +151,7 @@ impl Default for PoseFreeConfig {
             newest_fraction: 0.8,
             pin_held: false,
             pin_after: 20,
+            pin_at_reset: true,
             pose_lr: 1e-3,
             pose_mlp: PoseMlpConfig::default(),
             refine: true,
@@ -386,14 +392,21 @@ pub fn reconstruct_pose_free_resumable(
                 if held_groups[g] {
                     pin(&mut trainer, config, group);
                 }
+                let held_frame = |f: usize| groups.iter().zip(&held_groups).any(|(gr, &h)| h && gr.contains(&f));
                 if let Some((state, mlp, anneal)) = saved
                     && let Some(typical) = typical
-                    && let Some((frame, degrees)) =
-                        trainer.pose_mlp().and_then(|m| thrown_step(&mlp, m, &added, typical))
+                    && let Some(why) = trainer.pose_mlp().and_then(|m| {
+                        let thrown = thrown_step(&mlp, m, &added, typical)
+                            .map(|(f, d)| format!("frame {f} turned {d:.0} degrees in one step"));
+                        let trained = &added[..added.len() - group.len()];
+                        thrown.or_else(|| {
+                            dragged_frame(&mlp, m, trained, typical, &held_frame)
+                                .map(|(f, d)| format!("frame {f}, trained before, was moved {d:.0} degrees"))
+                        })
+                    })
                 {
                     progress(Progress::Warning(format!(
-                        "frame {frame} turned {degrees:.0} degrees in one step (typical {:.1}): group trained again \
-                 with its poses held at constant velocity",
+                        "{why} (typical step {:.1}): group trained again with its poses held at constant velocity",
                         typical.to_degrees()
                     )));
                     trainer.rewind(state);
@@ -453,6 +466,9 @@ pub fn reconstruct_pose_free_resumable(
                     )));
                     if let Some(m) = trainer.pose_mlp_mut() {
                         m.frozen = true;
+                        if config.pin_at_reset {
+                            added.iter().for_each(|&f| m.pin(f));
+                        }
                     }
                     let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
                     let anneal_from = trainer.step;
@@ -859,6 +875,29 @@ fn thrown_step(before: &MlpPoses, after: &MlpPoses, added: &[usize], typical: f6
         .map(|(f, now, _)| (f, now.to_degrees()))
 }
 
+/// The frame of `trained` (frames trained before this group) that `after`'s training moved the
+/// most from where it was in `before` (frame, degrees), when that is more than a thrown step's
+/// limit. A frame's pose settles within a few groups; training that moves one by several typical
+/// steps is the new frame dragging its predecessors along through the shared Pose MLP, which the
+/// step guard misses when they bend together (on the 100-frame occluded sugar box, frames 35-42
+/// moved 6-28 degrees in one group while no step between neighbours grew by more than 6). Frames
+/// whose group was held (`held`) are left out: their constant-velocity poses are meant to move.
+fn dragged_frame(
+    before: &MlpPoses,
+    after: &MlpPoses,
+    trained: &[usize],
+    typical: f64,
+    held: &dyn Fn(usize) -> bool,
+) -> Option<(usize, f64)> {
+    let limit = JUMP_FACTOR * typical.to_degrees() + JUMP_FLOOR_DEG;
+    trained
+        .iter()
+        .filter(|&&f| before.added[f] && !held(f))
+        .map(|&f| (f, before.pose(f).rotation.angle_to(&after.pose(f).rotation).to_degrees()))
+        .filter(|&(_, moved)| moved > limit)
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+}
+
 /// Frames without a pose take their nearest neighbour's (they are not trained on, only carried).
 fn fill_missing(poses: &[Option<Isometry3<f64>>]) -> Vec<Isometry3<f64>> {
     (0..poses.len())
@@ -958,6 +997,30 @@ mod tests {
         // A step that was already fast before this training does not count again.
         let fast = turning(&[4.0, 20.0, 3.8, 4.1]);
         assert_eq!(thrown_step(&fast, &turning(&[4.0, 20.0, 3.8, 4.1, 4.0]), &added, typical), None);
+    }
+
+    #[test]
+    fn a_trained_frame_that_a_group_moved_several_typical_steps_is_found() {
+        use nalgebra::UnitQuaternion;
+        let before = turning(&[4.0, 4.2, 3.8, 4.1]);
+        let typical = before.median_step(&[0, 1, 2, 3, 4]);
+        let trained = [0, 1, 2, 3, 4];
+        let none = |_: usize| false;
+        // Frames 2-4 turned together by 8 / 12 / 16 degrees: no step grows by more than 4, but frame
+        // 4 moved past the limit (3 x 4.1 + 2 = 14.3).
+        let mut bent = before.clone();
+        for (f, extra) in [(2, 8.0_f64), (3, 12.0), (4, 16.0)] {
+            let p = bent.pose(f);
+            let turn = UnitQuaternion::from_euler_angles(0.0, extra.to_radians(), 0.0);
+            bent.add_frame_at(f, &Isometry3::from_parts(p.translation, turn * p.rotation), None);
+        }
+        assert_eq!(thrown_step(&before, &bent, &trained, typical), None);
+        let (frame, degrees) = dragged_frame(&before, &bent, &trained, typical, &none).expect("dragged");
+        assert_eq!(frame, 4);
+        assert!((degrees - 16.0).abs() < 1e-6, "{degrees}");
+        // A held frame may move; so may every frame by less than the limit.
+        assert_eq!(dragged_frame(&before, &bent, &trained, typical, &|f| f == 4), None);
+        assert_eq!(dragged_frame(&before, &before.clone(), &trained, typical, &none), None);
     }
 
     #[test]
