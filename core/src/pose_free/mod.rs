@@ -1006,8 +1006,8 @@ mod tests {
         let typical = before.median_step(&[0, 1, 2, 3, 4]);
         let trained = [0, 1, 2, 3, 4];
         let none = |_: usize| false;
-        // Frames 2-4 turned together by 8 / 12 / 16 degrees: no step grows by more than 4, but frame
-        // 4 moved past the limit (3 x 4.1 + 2 = 14.3).
+        // Frames 2-4 turned together by 8 / 12 / 16 degrees: no step grows by more than 8, below the
+        // limit (3 x 4.1 + 2 = 14.3), but frame 4 moved past it.
         let mut bent = before.clone();
         for (f, extra) in [(2, 8.0_f64), (3, 12.0), (4, 16.0)] {
             let p = bent.pose(f);
