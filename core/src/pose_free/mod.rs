@@ -861,7 +861,7 @@ fn near_constant_velocity(mlp: &MlpPoses, f: usize, pose: &Isometry3<f64>, typic
 /// can move any frame; a frame new in `after` counts its whole step. A step that was already fast
 /// before does not count again: only what this training did.
 fn thrown_step(before: &MlpPoses, after: &MlpPoses, added: &[usize], typical: f64) -> Option<(usize, f64)> {
-    let limit = JUMP_FACTOR * typical + JUMP_FLOOR_DEG.to_radians();
+    let limit = jump_limit(typical);
     let step =
         |m: &MlpPoses, a: usize, b: usize| m.angle_between(a, b).to_radians() / (b as f64 - a as f64).abs().max(1.0);
     added
@@ -889,13 +889,20 @@ fn dragged_frame(
     typical: f64,
     held: &dyn Fn(usize) -> bool,
 ) -> Option<(usize, f64)> {
-    let limit = JUMP_FACTOR * typical.to_degrees() + JUMP_FLOOR_DEG;
+    let limit = jump_limit(typical);
     trained
         .iter()
         .filter(|&&f| before.added[f] && !held(f))
-        .map(|&f| (f, before.pose(f).rotation.angle_to(&after.pose(f).rotation).to_degrees()))
+        .map(|&f| (f, before.pose(f).rotation.angle_to(&after.pose(f).rotation)))
         .filter(|&(_, moved)| moved > limit)
         .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(f, moved)| (f, moved.to_degrees()))
+}
+
+/// How far (radians) a group's training may move a step ([`thrown_step`]) or a trained frame
+/// ([`dragged_frame`]) when the recent median step is `typical` (radians per frame).
+fn jump_limit(typical: f64) -> f64 {
+    JUMP_FACTOR * typical + JUMP_FLOOR_DEG.to_radians()
 }
 
 /// Frames without a pose take their nearest neighbour's (they are not trained on, only carried).
