@@ -23,6 +23,10 @@ pub struct Args {
     /// An ONNX matcher plugin (its manifest; README, "ONNX plugins") instead of the built-in matcher.
     #[arg(long)]
     matcher: Option<PathBuf>,
+    /// No loop closures: only pairs up to --interval apart (by default the built-in matcher also
+    /// matches farther pairs that see the same side of the object again).
+    #[arg(long)]
+    no_loop_closures: bool,
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
@@ -43,19 +47,23 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
     let t0 = Instant::now();
     let mut matcher = crate::plugins::matcher(args.matcher.as_deref(), args.interval)?;
-    let config = MatchConfig { interval: args.interval, ..MatchConfig::default() };
+    let mut config = MatchConfig { interval: args.interval, ..MatchConfig::default() };
+    if args.no_loop_closures {
+        config.loops = None;
+    }
     let set = match_scan(&scan, matcher.as_mut(), &config, &mut |done, _| bar.set_position(done as u64), &cancel)?;
     bar.finish_and_clear();
     let path = scan.root.join(MATCHES_FILE);
     set.write(&path)?;
     let total: usize = set.pairs.iter().map(|p| p.matches.len()).sum();
     let adjacent: Vec<usize> = set.pairs.iter().filter(|p| p.b == p.a + 1).map(|p| p.matches.len()).collect();
+    let loops = set.pairs.iter().filter(|p| p.loop_closure).count();
     let median = |mut v: Vec<usize>| {
         v.sort_unstable();
         v.get(v.len() / 2).copied().unwrap_or(0)
     };
     outln!(
-        "{} pairs, {total} matches ({} per adjacent pair, median) by {} in {:.1} s -> {}",
+        "{} pairs ({loops} loop closures), {total} matches ({} per adjacent pair, median) by {} in {:.1} s -> {}",
         set.pairs.len(),
         median(adjacent),
         set.matcher,

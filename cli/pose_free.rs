@@ -44,6 +44,9 @@ pub struct MethodArgs {
     /// Use matches between frames up to this far apart (and compute them that far when missing).
     #[arg(long)]
     pub(crate) match_interval: Option<usize>,
+    /// Ignore the loop closures in the matches (pairs farther apart that see the same side again).
+    #[arg(long)]
+    pub(crate) no_loop_closures: bool,
 }
 
 impl MethodArgs {
@@ -57,6 +60,7 @@ impl MethodArgs {
         c.match_loss &= !self.no_match_loss;
         c.reset &= !self.no_reset;
         c.six_dof |= self.six_dof;
+        c.loop_closures &= !self.no_loop_closures;
         if let Some(g) = self.group_size {
             c.group_size = g.max(1);
         }

@@ -18,21 +18,30 @@ fn matches_writes_the_documented_file() {
         std::fs::remove_file(scan.join(format!("masks/{i:06}.png"))).expect("remove mask");
     }
     std::fs::remove_dir_all(scan.join("gt")).expect("remove gt");
-    let out = fmov(&["matches", path_str(&scan), "--interval", "3"]);
+    let out = fmov(&["matches", path_str(&scan), "--interval", "2"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let m = read_json(&scan.join("matches.json"));
     assert_eq!(m["format"], "fmov-matches");
-    assert_eq!(m["interval"], 3);
+    assert_eq!(m["interval"], 2);
     assert_eq!(m["frames"].as_array().map(Vec::len), Some(8));
     let pairs = m["pairs"].as_array().expect("pairs");
     assert!(!pairs.is_empty(), "no pair matched");
     for p in pairs {
         let (a, b) = (p["a"].as_u64().expect("a"), p["b"].as_u64().expect("b"));
-        assert!(a < b && b - a <= 3, "pair ({a}, {b})");
+        // Farther pairs only as flagged loop closures (frames that see the same side again).
+        let loop_closure = p.get("loop_closure").and_then(|v| v.as_bool()).unwrap_or(false);
+        assert!(a < b && (b - a <= 2) != loop_closure, "pair ({a}, {b}), loop closure {loop_closure}");
         for m in p["matches"].as_array().expect("matches") {
             assert_eq!(m.as_array().map(Vec::len), Some(5), "[xa, ya, xb, yb, confidence]");
         }
     }
+    // Eight frames 4 degrees apart see the same side: frames 5-7 apart (20-28 degrees) close loops.
+    assert!(pairs.iter().any(|p| p.get("loop_closure").is_some()), "no loop closure among {} pairs", pairs.len());
+    let out = fmov(&["matches", path_str(&scan), "--interval", "2", "--no-loop-closures"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let m = read_json(&scan.join("matches.json"));
+    let pairs = m["pairs"].as_array().expect("pairs");
+    assert!(pairs.iter().all(|p| p.get("loop_closure").is_none() && p["b"].as_u64() <= p["a"].as_u64().map(|a| a + 2)));
 }
 
 #[test]

@@ -71,9 +71,15 @@ struct Accuracy {
     per_pair: Vec<Vec<usize>>,
     /// Per gap: each match's distance from the truth, in pixels (where the truth is known).
     errors: Vec<Vec<f64>>,
+    /// Loop closures (pairs more than twice the interval apart): pairs, matches within 3 px, all matches.
+    loops: (usize, usize, usize),
 }
 
 impl Accuracy {
+    fn loop_fraction(&self) -> f64 {
+        self.loops.1 as f64 / self.loops.2.max(1) as f64
+    }
+
     fn fraction(&self) -> f64 {
         let (good, total) = self.within.iter().fold((0, 0), |(g, t), (a, b)| (g + a, t + b));
         good as f64 / total.max(1) as f64
@@ -99,11 +105,15 @@ impl Accuracy {
             })
             .collect();
         format!(
-            "{:.1} % within 3 px; by gap: median matches per pair {}, % within 3 px {}; error px q25/q50/q90 {}",
+            "{:.1} % within 3 px; by gap: median matches per pair {}, % within 3 px {}; error px q25/q50/q90 {}; \
+             loop closures: {} pairs, {} matches, {:.1} % within 3 px",
             100.0 * self.fraction(),
             medians.join(" / "),
             within.join(" / "),
-            quantiles.join(" , ")
+            quantiles.join(" , "),
+            self.loops.0,
+            self.loops.2,
+            100.0 * self.loop_fraction()
         )
     }
 }
@@ -130,6 +140,7 @@ fn measure_with(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, interva
         within: vec![(0, 0); interval + 1],
         per_pair: vec![Vec::new(); interval + 1],
         errors: vec![Vec::new(); interval + 1],
+        loops: (0, 0, 0),
     };
     // Every pair within the interval counts, a dropped one (too few matches left) as 0.
     let n = scan.len();
@@ -138,16 +149,22 @@ fn measure_with(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, interva
     }
     for pair in &set.pairs {
         let gap = pair.b - pair.a;
+        assert_eq!(gap > interval, pair.loop_closure, "pair ({}, {})", pair.a, pair.b);
+        out.loops.0 += usize::from(pair.loop_closure);
         for m in &pair.matches {
-            out.within[gap].1 += 1;
             let truth = true_position(scan, &mesh, &buffers[pair.a], &poses, pair.a, pair.b, m.a);
             let error = truth.map(|t| (t - Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).norm());
+            let within = error.is_some_and(|e| e <= 3.0);
+            if pair.loop_closure {
+                out.loops.1 += usize::from(within);
+                out.loops.2 += 1;
+                continue;
+            }
+            out.within[gap].1 += 1;
             if let Some(e) = error {
                 out.errors[gap].push(e);
             }
-            if error.is_some_and(|e| e <= 3.0) {
-                out.within[gap].0 += 1;
-            }
+            out.within[gap].0 += usize::from(within);
         }
     }
     out
@@ -166,6 +183,10 @@ fn matches_are_many_and_land_where_the_ground_truth_puts_them() {
     for gap in 1..=5 {
         assert!(accuracy.median(gap) >= 100, "gap {gap}: median {} matches per pair", accuracy.median(gap));
     }
+    // Frames 11-19 apart (44-76 degrees) still share a side: loop closures, as right as the rest.
+    assert!(accuracy.loops.0 > 0, "no loop closure");
+    let loops = accuracy.loop_fraction();
+    assert!(loops >= 0.95, "only {:.1} % of the loop closures' matches are within 3 px", 100.0 * loops);
 }
 
 /// The README's table: every shared YCB object, 100 frames, occluder and moving camera.

@@ -49,4 +49,8 @@ impl Matcher for BuiltinMatcher {
         }
         Ok(out)
     }
+
+    fn probe(&self, a: &MatchFrame, b: &MatchFrame, sample: usize) -> Option<usize> {
+        self.sift.probe(a, b, sample)
+    }
 }

@@ -1,4 +1,5 @@
-//! 2D matches between frames up to `interval` apart, inside the object's masks (METHOD.md, step 2).
+//! 2D matches between frames up to `interval` apart, inside the object's masks (METHOD.md, step 2),
+//! and loop closures between frames farther apart that see the same side again ([`loops`]).
 //!
 //! A [`Matcher`] proposes matches for a frame pair (the built-in [`sift::SiftMatcher`], or an ONNX
 //! plugin); [`match_scan`] runs it over every pair, keeps the matches inside both masks and rejects
@@ -8,6 +9,7 @@
 pub mod builtin;
 pub mod epipolar;
 pub mod local;
+pub mod loops;
 pub mod sift;
 pub mod tracks;
 
@@ -110,6 +112,12 @@ pub trait Matcher: Send + Sync {
         Ok(())
     }
     fn match_pair(&self, a: &MatchFrame, b: &MatchFrame) -> Result<Vec<Match>, MatchError>;
+    /// A cheap guess at whether two distant frames show the same surface: matches found for a sample
+    /// of `sample` of b's features (loop-closure candidates, [`loops`]). None: this matcher cannot
+    /// tell cheaply, and no loop closures are searched.
+    fn probe(&self, _a: &MatchFrame, _b: &MatchFrame, _sample: usize) -> Option<usize> {
+        None
+    }
 }
 
 /// The matches of one frame pair (a < b, frame indices in the scan's frame order).
@@ -118,6 +126,9 @@ pub struct PairMatches {
     pub a: usize,
     pub b: usize,
     pub matches: Vec<Match>,
+    /// A loop closure: a pair farther apart than the interval, found by [`loops`].
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub loop_closure: bool,
 }
 
 /// Everything `matches.json` holds.
@@ -126,7 +137,7 @@ pub struct MatchSet {
     pub format: String,
     pub version: u32,
     pub matcher: String,
-    /// Pairs up to this many frames apart were matched.
+    /// Pairs up to this many frames apart were matched (loop closures, flagged, may be farther apart).
     pub interval: usize,
     /// Frame stems in order, so that a file made for another frame list is detected.
     pub frames: Vec<String>,
@@ -180,11 +191,19 @@ pub struct MatchConfig {
     /// A pair with fewer epipolar inliers is dropped: eight points always fit some fundamental
     /// matrix, so a handful of "inliers" proves nothing.
     pub min_inliers: usize,
+    /// Loop closures between frames farther apart (None: neighbouring pairs only).
+    pub loops: Option<loops::LoopConfig>,
 }
 
 impl Default for MatchConfig {
     fn default() -> Self {
-        Self { interval: 10, ransac: RansacConfig::default(), local: Some(LocalConfig::default()), min_inliers: 20 }
+        Self {
+            interval: 10,
+            ransac: RansacConfig::default(),
+            local: Some(LocalConfig::default()),
+            min_inliers: 20,
+            loops: Some(loops::LoopConfig::default()),
+        }
     }
 }
 
@@ -242,11 +261,26 @@ pub fn match_scan(
                 if matches.len() < config.min_inliers {
                     matches.clear();
                 }
-                Ok(PairMatches { a, b, matches })
+                Ok(PairMatches { a, b, matches, loop_closure: false })
             })
             .collect();
         pairs.extend(found?.into_iter().filter(|p| !p.matches.is_empty()));
         progress(a + 1, n);
+    }
+    if let Some(loop_config) = &config.loops {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(MatchError::Cancelled);
+        }
+        let found: Result<Vec<PairMatches>, MatchError> =
+            loops::candidates(&frames, matcher, config.interval, loop_config)
+                .into_par_iter()
+                .map(|(a, b)| {
+                    let raw = matcher.match_pair(&frames[a], &frames[b])?;
+                    let matches = verify(&frames[a], &frames[b], raw, config);
+                    Ok(PairMatches { a, b, matches, loop_closure: true })
+                })
+                .collect();
+        pairs.extend(found?.into_iter().filter(|p| p.matches.len() >= loop_config.min_matches));
     }
     Ok(MatchSet {
         format: "fmov-matches".into(),

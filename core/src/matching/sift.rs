@@ -64,6 +64,35 @@ impl SiftMatcher {
         }
         Ok(out)
     }
+
+    /// Ratio-test passes of `sample` of b's descriptors (evenly spread over its list) against all of a's.
+    pub fn probe_features(&self, a: usize, b: usize, sample: usize) -> Option<usize> {
+        let (fa, fb) = (self.features.get(a)?, self.features.get(b)?);
+        let (na, nb) = (fa.points.len(), fb.points.len());
+        if na < 2 || nb == 0 || sample == 0 {
+            return Some(0);
+        }
+        let r2 = self.config.ratio * self.config.ratio;
+        let stride = (nb as f64 / sample as f64).max(1.0);
+        let picks = (0..sample.min(nb)).map(|k| ((k as f64 * stride) as usize).min(nb - 1));
+        Some(
+            picks
+                .filter(|&j| {
+                    let q = &fb.descriptors[j * 128..(j + 1) * 128];
+                    let (mut best, mut second) = (f32::MAX, f32::MAX);
+                    for i in 0..na {
+                        let d = l2_sq(q, &fa.descriptors[i * 128..(i + 1) * 128]);
+                        if d < best {
+                            (second, best) = (best, d);
+                        } else if d < second {
+                            second = d;
+                        }
+                    }
+                    best < r2 * second
+                })
+                .count(),
+        )
+    }
 }
 
 impl Matcher for SiftMatcher {
@@ -105,11 +134,23 @@ impl Matcher for SiftMatcher {
                 .collect()
         };
         let ab = best2(fa, fb);
-        let ba = best2(fb, fa);
+        // The mutual check needs b's nearest neighbour in a only for the matches that pass the ratio
+        // test (a few hundred of b's features, not all: half the work of a full second pass).
+        let nearest_in_a = |j: usize| -> usize {
+            let qd = &fb.descriptors[j * 128..(j + 1) * 128];
+            let (mut best, mut bi) = (f32::MAX, 0);
+            for i in 0..na {
+                let d = l2_sq(qd, &fa.descriptors[i * 128..(i + 1) * 128]);
+                if d < best {
+                    (best, bi) = (d, i);
+                }
+            }
+            bi
+        };
         let r2 = self.config.ratio * self.config.ratio;
         let mut out = Vec::new();
         for (i, &(j, best, second)) in ab.iter().enumerate() {
-            if ba[j].0 != i || best >= r2 * second {
+            if best >= r2 * second || nearest_in_a(j) != i {
                 continue;
             }
             // Confidence from the ratio test's margin: 1 for an unambiguous match, 0 at the threshold.
@@ -118,5 +159,9 @@ impl Matcher for SiftMatcher {
             out.push(Match { a: fa.points[i], b: fb.points[j], confidence });
         }
         Ok(out)
+    }
+
+    fn probe(&self, a: &MatchFrame, b: &MatchFrame, sample: usize) -> Option<usize> {
+        self.probe_features(a.index, b.index, sample)
     }
 }

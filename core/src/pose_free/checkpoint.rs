@@ -32,6 +32,9 @@ pub struct Progressive {
     /// Groups trained again with their poses held after a frame was thrown (`fastest_step`).
     #[serde(default)]
     pub thrown: Vec<usize>,
+    /// Loop closures (frame pairs) dropped because training with them tripped a guard.
+    #[serde(default)]
+    pub dropped_loops: Vec<(usize, usize)>,
     /// Set once the global refinement has begun: progressive training is over (`poses` is its final
     /// Pose MLP) and the trainer checkpoint is the refinement's.
     #[serde(default)]
@@ -66,6 +69,7 @@ impl Progressive {
             anneal_steps,
             poses,
             thrown: Vec::new(),
+            dropped_loops: Vec::new(),
             refinement: None,
         }
     }

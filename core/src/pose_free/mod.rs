@@ -9,7 +9,7 @@ pub mod register;
 pub mod to_real;
 
 use crate::field::fields::Fields;
-use crate::matching::MatchSet;
+use crate::matching::{MatchSet, PairMatches};
 use crate::mesh::{LengthUnit, TriMesh};
 use crate::pose_mlp::PoseMlpConfig;
 use crate::reconstruct::{FramesProgress, PhaseTime, Progress, ReconstructError, extract_coloured_mesh, warn_skipped};
@@ -43,6 +43,8 @@ pub struct PoseFreeConfig {
     pub match_loss: bool,
     /// Matches between frames up to this far apart are used.
     pub match_interval: usize,
+    /// Loop closures in the matches (pairs farther apart that see the same side again) are used too.
+    pub loop_closures: bool,
     pub reset: bool,
     pub reset_degrees: f64,
     pub group_size: usize,
@@ -127,7 +129,9 @@ impl Default for PoseFreeConfig {
             upsample: vec![(300, 96, 64), (700, 128, 96)],
             warmup_steps: 50,
             anneal_fraction: 0.0,
-            weight_match: 0.0,
+            // The paper's refinement has no match loss; with the loop closures it is what ties the
+            // scan's ends together (100-frame occluded can: RPE_r 1.61 -> 1.45 degrees, HD 2.32 -> 1.99 mm).
+            weight_match: 0.2,
             ..TrainConfig::default()
         };
         Self {
@@ -136,6 +140,7 @@ impl Default for PoseFreeConfig {
             six_dof: false,
             match_loss: true,
             match_interval: 10,
+            loop_closures: true,
             reset: true,
             reset_degrees: 60.0,
             group_size: 1,
@@ -269,8 +274,7 @@ pub fn reconstruct_pose_free_resumable(
     let base: Vec<f64> = cameras.iter().map(|c| c.map_or(fallback, |c| c.base_distance)).collect();
     // Pixel thresholds (registration, EPnP) on the normalised image plane.
     let focal = data.camera.intrinsics.fx.min(data.camera.intrinsics.fy);
-    let pair_rays =
-        Arc::new(if config.match_loss { match_rays(&data, matches, config.match_interval) } else { Vec::new() });
+    let mut pair_rays = Arc::new(if config.match_loss { match_rays(&data, matches, config) } else { Vec::new() });
     let matches_used: usize = pair_rays.iter().map(|p| p.points.len()).sum();
     if config.match_loss && matches_used == 0 {
         progress(Progress::Warning("no matches between the frames: training without the match loss".into()));
@@ -327,9 +331,13 @@ pub fn reconstruct_pose_free_resumable(
         anneal_steps,
         poses,
         mut thrown,
+        mut dropped_loops,
         refinement: resumed,
         ..
     } = state;
+    if !dropped_loops.is_empty() {
+        pair_rays = Arc::new(pair_rays.iter().filter(|p| !dropped_loops.contains(&(p.a, p.b))).cloned().collect());
+    }
     let mut last = resumed.as_ref().map_or_else(StepStats::default, |r| r.last);
     let mut last_save = Instant::now();
     let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
@@ -362,65 +370,71 @@ pub fn reconstruct_pose_free_resumable(
                 let saved = (typical.is_some() && !held_groups[g])
                     .then(|| Some((trainer.state(&fingerprint), trainer.pose_mlp()?.clone(), trainer.anneal_steps)))
                     .flatten();
-                add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
-                if g > 0 && config.register {
-                    let threshold = config.register_threshold_px / focal;
-                    for &f in group {
-                        let Some(mlp) = trainer.pose_mlp() else { break };
-                        let trained = |j: usize| (mlp.added[j] && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
-                        let seed = config.seed ^ f as u64;
-                        let found = register::register_frame(
-                            &trainer.fields,
-                            &pair_rays,
-                            f,
-                            &views[f],
-                            &trained,
-                            threshold,
-                            seed,
-                        );
-                        if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, typical))
-                            && let Some(m) = trainer.pose_mlp_mut()
-                        {
-                            m.add_frame_at(f, &r.pose, None);
-                        }
-                    }
-                }
-                reset_ref.get_or_insert(group[0]);
                 let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
-                let block = GroupBlock { group, added: &added, steps, track: g > 0, hold: held_groups[g] };
-                train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
-                if held_groups[g] {
-                    pin(&mut trainer, config, group);
-                }
-                let held_frame = |f: usize| groups.iter().zip(&held_groups).any(|(gr, &h)| h && gr.contains(&f));
-                if let Some((state, mlp, anneal)) = saved
-                    && let Some(typical) = typical
-                    && let Some(why) = trainer.pose_mlp().and_then(|m| {
-                        let thrown = thrown_step(&mlp, m, &added, typical)
+                // A group whose training throws a frame or drags an earlier one is trained again: first
+                // without its loop closures, if it has any (a loop that disagrees with the trajectory by
+                // more than the guards allow is more likely wrong than the whole trajectory), then with
+                // its poses held at constant velocity.
+                let mut loops_dropped = false;
+                loop {
+                    add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
+                    if g > 0 && config.register {
+                        register_group(&mut trainer, config, group, &pair_rays, &views, focal, typical);
+                    }
+                    reset_ref.get_or_insert(group[0]);
+                    let block = GroupBlock { group, added: &added, steps, track: g > 0, hold: held_groups[g] };
+                    train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
+                    if held_groups[g] {
+                        pin(&mut trainer, config, group);
+                    }
+                    let held_frame = |f: usize| groups.iter().zip(&held_groups).any(|(gr, &h)| h && gr.contains(&f));
+                    let (Some((state, mlp, anneal)), Some(typical)) = (saved.as_ref(), typical) else { break };
+                    let Some(why) = trainer.pose_mlp().and_then(|m| {
+                        let thrown = thrown_step(mlp, m, &added, typical)
                             .map(|(f, d)| format!("frame {f} turned {d:.0} degrees in one step"));
                         let trained = &added[..added.len() - group.len()];
                         thrown.or_else(|| {
-                            dragged_frame(&mlp, m, trained, typical, &held_frame)
+                            dragged_frame(mlp, m, trained, typical, &held_frame)
                                 .map(|(f, d)| format!("frame {f}, trained before, was moved {d:.0} degrees"))
                         })
-                    })
-                {
+                    }) else {
+                        break;
+                    };
+                    trainer.rewind(state.clone());
+                    trainer.anneal_steps = *anneal;
+                    if let Some(m) = trainer.pose_mlp_mut() {
+                        *m = mlp.clone();
+                    }
+                    added.truncate(added.len() - group.len());
+                    // The group's loop closures to frames trained before it (those to later frames are not
+                    // in play yet).
+                    let closing = |p: &PairRays| {
+                        p.loop_closure
+                            && ((group.contains(&p.a) && added.contains(&p.b))
+                                || (group.contains(&p.b) && added.contains(&p.a)))
+                    };
+                    if !loops_dropped && pair_rays.iter().any(closing) {
+                        progress(Progress::Warning(format!(
+                            "{why} (typical step {:.1}): group trained again without its loop closures",
+                            typical.to_degrees()
+                        )));
+                        dropped_loops.extend(pair_rays.iter().filter(|p| closing(p)).map(|p| (p.a, p.b)));
+                        pair_rays = Arc::new(pair_rays.iter().filter(|p| !closing(p)).cloned().collect());
+                        trainer.set_matches(pair_rays.clone());
+                        loops_dropped = true;
+                        continue;
+                    }
                     progress(Progress::Warning(format!(
                         "{why} (typical step {:.1}): group trained again with its poses held at constant velocity",
                         typical.to_degrees()
                     )));
-                    trainer.rewind(state);
-                    trainer.anneal_steps = anneal;
-                    if let Some(m) = trainer.pose_mlp_mut() {
-                        *m = mlp;
-                    }
-                    added.truncate(added.len() - group.len());
                     add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
                     held_groups[g] = true;
                     thrown.push(g);
                     let block = GroupBlock { group, added: &added, steps, track: false, hold: true };
                     train_group(&mut trainer, config, &block, cancel, &mut samples, &mut last, progress)?;
                     pin(&mut trainer, config, group);
+                    break;
                 }
                 if let Some(m) = trainer.pose_mlp_mut() {
                     pin_outside_window(m, &added, config.pin_after);
@@ -497,6 +511,7 @@ pub fn reconstruct_pose_free_resumable(
                         anneal_steps: trainer.anneal_steps,
                         poses: poses.clone(),
                         thrown: thrown.clone(),
+                        dropped_loops: dropped_loops.clone(),
                         refinement: None,
                     };
                     checkpoint::save(path, &trainer.state(&fingerprint), &state)?;
@@ -566,6 +581,11 @@ pub fn reconstruct_pose_free_resumable(
                 0
             }
         };
+        // The match loss, where the refinement has a weight for it (the paper's has none), with the
+        // loop closures that tie the scan's ends together.
+        if final_trainer.config.weight_match > 0.0 {
+            final_trainer.set_matches(pair_rays.clone());
+        }
         let good: Vec<usize> = usable.iter().copied().filter(|&f| poses[f].is_some()).collect();
         let pool = RayPool { newest: good, earlier: Vec::new(), newest_fraction: 1.0 };
         let steps = final_trainer.config.steps;
@@ -589,6 +609,7 @@ pub fn reconstruct_pose_free_resumable(
                 anneal_steps: None,
                 poses: mlp.clone(),
                 thrown: thrown.clone(),
+                dropped_loops: dropped_loops.clone(),
                 refinement: Some(checkpoint::Refinement {
                     done,
                     poses: refined.clone(),
@@ -700,6 +721,31 @@ struct GroupBlock<'a> {
     steps: usize,
     track: bool,
     hold: bool,
+}
+
+/// Places each new frame of `group` where its matches to trained frames put it on the current
+/// surface (RANSAC EPnP), when that is near where constant velocity would.
+fn register_group(
+    trainer: &mut Trainer,
+    config: &PoseFreeConfig,
+    group: &[usize],
+    pair_rays: &[PairRays],
+    views: &[Matrix3<f64>],
+    focal: f64,
+    typical: Option<f64>,
+) {
+    let threshold = config.register_threshold_px / focal;
+    for &f in group {
+        let Some(mlp) = trainer.pose_mlp() else { break };
+        let trained = |j: usize| (mlp.added[j] && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
+        let seed = config.seed ^ f as u64;
+        let found = register::register_frame(&trainer.fields, pair_rays, f, &views[f], &trained, threshold, seed);
+        if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, typical))
+            && let Some(m) = trainer.pose_mlp_mut()
+        {
+            m.add_frame_at(f, &r.pose, None);
+        }
+    }
 }
 
 /// With `config.pin_held`, keeps a held group's poses where they are from now on.
@@ -928,15 +974,20 @@ fn matches_to_earlier(pairs: &[PairRays], f: usize, added: &[usize]) -> usize {
 }
 
 /// The scan's matches as rays between usable frames up to `interval` apart.
-fn match_rays(data: &TrainData, matches: Option<&MatchSet>, interval: usize) -> Vec<PairRays> {
+fn match_rays(data: &TrainData, matches: Option<&MatchSet>, config: &PoseFreeConfig) -> Vec<PairRays> {
     let Some(set) = matches else { return Vec::new() };
     let usable = |f: usize| data.frames.get(f).is_some_and(|fr| fr.mask_area > 0);
+    let wanted = |p: &&PairMatches| {
+        if p.loop_closure { config.loop_closures } else { p.b - p.a <= config.match_interval }
+    };
     set.pairs
         .iter()
-        .filter(|p| p.b - p.a <= interval && usable(p.a) && usable(p.b))
+        .filter(wanted)
+        .filter(|p| usable(p.a) && usable(p.b))
         .map(|p| PairRays {
             a: p.a,
             b: p.b,
+            loop_closure: p.loop_closure,
             points: p
                 .matches
                 .iter()
@@ -970,7 +1021,7 @@ mod tests {
     fn pair(a: usize, b: usize, count: usize) -> PairRays {
         use nalgebra::Vector3;
         let end = MatchEnds { dir_a: Vector3::z(), dir_b: Vector3::z(), norm_a: [0.0; 2], norm_b: [0.0; 2] };
-        PairRays { a, b, points: vec![end; count] }
+        PairRays { a, b, points: vec![end; count], loop_closure: false }
     }
 
     /// Poses turning about y by the given steps (degrees), frame after frame.

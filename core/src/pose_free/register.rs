@@ -148,7 +148,7 @@ mod tests {
                 });
             }
         }
-        let pairs = vec![PairRays { a: 0, b: 1, points }];
+        let pairs = vec![PairRays { a: 0, b: 1, points, loop_closure: false }];
         // The trained frame sits behind an exact virtual camera (a rotation Q of the raw one): its
         // pose there is Q T, its rays Q d.
         let q = UnitQuaternion::from_euler_angles(0.05, -0.08, 0.0);

@@ -193,6 +193,8 @@ pub struct PairRays {
     pub a: usize,
     pub b: usize,
     pub points: Vec<MatchEnds>,
+    /// A loop closure (frames farther apart than the matching interval).
+    pub loop_closure: bool,
 }
 
 #[derive(Debug, Clone, Copy)]
