@@ -1,5 +1,5 @@
-//! Loop closures: pairs of frames farther apart than the matching interval that see the same side of
-//! the object again (a turn that comes back). Neighbouring pairs only chain each frame to the last
+//! Loop closures: pairs of frames more than twice the matching interval apart that see the same side
+//! of the object again (a turn that comes back). Neighbouring pairs only chain each frame to the last
 //! few, so progressive training's rotation drift adds up along the scan; a pair that ties a late
 //! frame to an early one bounds it (on the 100-frame occluded can, frames 85-99 see what frames 0-10
 //! saw, 30-40 degrees apart, with 100-380 SIFT matches).
@@ -11,6 +11,7 @@
 
 use super::{MatchFrame, Matcher};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 #[derive(Debug, Clone, Copy)]
 pub struct LoopConfig {
@@ -32,7 +33,7 @@ impl Default for LoopConfig {
 
 /// Candidate loop pairs (a, b), a + 2 interval < b: for each frame b, up to `per_frame` earlier frames
 /// whose probe found the most matches (at least `probe_min`), spread out. Empty when the matcher
-/// cannot probe. Frames just past the interval are still on the same stretch of the turn: a loop
+/// cannot probe, or once `cancel` is set. Frames just past the interval are still on the same stretch of the turn: a loop
 /// closure is worth its risk (a wrong one pulls the trajectory) where it ties frames far apart, and
 /// on the 100-frame occluded sugar box pairs 11-14 frames apart changed its early frames' training for
 /// the worse.
@@ -41,11 +42,15 @@ pub fn candidates(
     matcher: &dyn Matcher,
     interval: usize,
     config: &LoopConfig,
+    cancel: &AtomicBool,
 ) -> Vec<(usize, usize)> {
     let n = frames.len();
     let per_frame: Vec<Vec<(usize, usize)>> = (0..n)
         .into_par_iter()
         .map(|b| {
+            if cancel.load(Ordering::Relaxed) {
+                return Vec::new();
+            }
             let mut scored: Vec<(usize, usize)> = (0..b.saturating_sub(2 * interval))
                 .filter_map(|a| matcher.probe(&frames[a], &frames[b], config.probe).map(|s| (s, a)))
                 .filter(|&(s, _)| s >= config.probe_min)
@@ -107,7 +112,7 @@ mod tests {
             })
         });
         let config = LoopConfig { probe: 64, probe_min: 6, per_frame: 3, min_matches: 30 };
-        let pairs = candidates(&frames(41), &table, 10, &config);
+        let pairs = candidates(&frames(41), &table, 10, &config, &AtomicBool::new(false));
         assert!(pairs.iter().all(|&(a, b)| b > a + 20), "{pairs:?}");
         let of_40: Vec<usize> = pairs.iter().filter(|p| p.1 == 40).map(|p| p.0).collect();
         // The best (3), then the best at least 10 from it (19, 21 before it: 20), then the earliest
@@ -134,6 +139,6 @@ mod tests {
     #[test]
     fn a_matcher_that_cannot_probe_gives_no_loop_pairs() {
         let table = Table(|_, _| None);
-        assert!(candidates(&frames(30), &table, 10, &LoopConfig::default()).is_empty());
+        assert!(candidates(&frames(30), &table, 10, &LoopConfig::default(), &AtomicBool::new(false)).is_empty());
     }
 }

@@ -126,7 +126,7 @@ pub struct PairMatches {
     pub a: usize,
     pub b: usize,
     pub matches: Vec<Match>,
-    /// A loop closure: a pair farther apart than the interval, found by [`loops`].
+    /// A loop closure: a pair more than twice the interval apart, found by [`loops`].
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub loop_closure: bool,
 }
@@ -191,7 +191,7 @@ pub struct MatchConfig {
     /// A pair with fewer epipolar inliers is dropped: eight points always fit some fundamental
     /// matrix, so a handful of "inliers" proves nothing.
     pub min_inliers: usize,
-    /// Loop closures between frames farther apart (None: neighbouring pairs only).
+    /// Loop closures between frames more than twice the interval apart (None: neighbouring pairs only).
     pub loops: Option<loops::LoopConfig>,
 }
 
@@ -268,18 +268,18 @@ pub fn match_scan(
         progress(a + 1, n);
     }
     if let Some(loop_config) = &config.loops {
+        let candidates = loops::candidates(&frames, matcher, config.interval, loop_config, cancel);
         if cancel.load(Ordering::Relaxed) {
             return Err(MatchError::Cancelled);
         }
-        let found: Result<Vec<PairMatches>, MatchError> =
-            loops::candidates(&frames, matcher, config.interval, loop_config)
-                .into_par_iter()
-                .map(|(a, b)| {
-                    let raw = matcher.match_pair(&frames[a], &frames[b])?;
-                    let matches = verify(&frames[a], &frames[b], raw, config);
-                    Ok(PairMatches { a, b, matches, loop_closure: true })
-                })
-                .collect();
+        let found: Result<Vec<PairMatches>, MatchError> = candidates
+            .into_par_iter()
+            .map(|(a, b)| {
+                let raw = matcher.match_pair(&frames[a], &frames[b])?;
+                let matches = verify(&frames[a], &frames[b], raw, config);
+                Ok(PairMatches { a, b, matches, loop_closure: true })
+            })
+            .collect();
         pairs.extend(found?.into_iter().filter(|p| p.matches.len() >= loop_config.min_matches));
     }
     Ok(MatchSet {
