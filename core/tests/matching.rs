@@ -183,9 +183,12 @@ fn matches_are_many_and_land_where_the_ground_truth_puts_them() {
     for gap in 1..=5 {
         assert!(accuracy.median(gap) >= 100, "gap {gap}: median {} matches per pair", accuracy.median(gap));
     }
-    // Frames 11-19 apart (44-76 degrees) still share a side: loop closures, as right as the rest.
-    assert!(accuracy.loops.0 > 0, "no loop closure");
-    let loops = accuracy.loop_fraction();
+    // Loop closures come more than twice the interval apart: at interval 2, frames 5-19 apart (20-76
+    // degrees), many of which still share a side; their matches must be as right as the rest.
+    let near = measure(&scan, 2);
+    println!("interval 2: {}", near.report());
+    assert!(near.loops.0 > 0, "no loop closure");
+    let loops = near.loop_fraction();
     assert!(loops >= 0.95, "only {:.1} % of the loop closures' matches are within 3 px", 100.0 * loops);
 }
 
