@@ -29,6 +29,27 @@ struct Features {
     descriptors: Vec<f32>,
 }
 
+impl Features {
+    fn descriptor(&self, i: usize) -> &[f32] {
+        &self.descriptors[i * 128..(i + 1) * 128]
+    }
+
+    /// The nearest and second-nearest of these features to descriptor `q`: (index of the nearest,
+    /// its squared distance, the second's squared distance); the first of equals wins.
+    fn nearest_two(&self, q: &[f32]) -> (usize, f32, f32) {
+        let (mut best, mut second, mut bi) = (f32::MAX, f32::MAX, 0);
+        for i in 0..self.points.len() {
+            let d = l2_sq(q, self.descriptor(i));
+            if d < best {
+                (second, best, bi) = (best, d, i);
+            } else if d < second {
+                second = d;
+            }
+        }
+        (bi, best, second)
+    }
+}
+
 /// Keypoints inside the mask only: one frame's features, computed once by `prepare`.
 #[derive(Debug, Default)]
 pub struct SiftMatcher {
@@ -78,16 +99,7 @@ impl SiftMatcher {
         Some(
             picks
                 .filter(|&j| {
-                    let q = &fb.descriptors[j * 128..(j + 1) * 128];
-                    let (mut best, mut second) = (f32::MAX, f32::MAX);
-                    for i in 0..na {
-                        let d = l2_sq(q, &fa.descriptors[i * 128..(i + 1) * 128]);
-                        if d < best {
-                            (second, best) = (best, d);
-                        } else if d < second {
-                            second = d;
-                        }
-                    }
+                    let (_, best, second) = fa.nearest_two(fb.descriptor(j));
                     best < r2 * second
                 })
                 .count(),
@@ -115,38 +127,11 @@ impl Matcher for SiftMatcher {
         if na < 2 || nb < 2 {
             return Ok(Vec::new());
         }
-        // Best and second-best neighbour both ways (squared distances).
-        let best2 = |q: &Features, t: &Features| -> Vec<(usize, f32, f32)> {
-            (0..q.points.len())
-                .map(|i| {
-                    let qd = &q.descriptors[i * 128..(i + 1) * 128];
-                    let (mut best, mut second, mut bj) = (f32::MAX, f32::MAX, 0);
-                    for j in 0..t.points.len() {
-                        let d = l2_sq(qd, &t.descriptors[j * 128..(j + 1) * 128]);
-                        if d < best {
-                            (second, best, bj) = (best, d, j);
-                        } else if d < second {
-                            second = d;
-                        }
-                    }
-                    (bj, best, second)
-                })
-                .collect()
-        };
-        let ab = best2(fa, fb);
-        // The mutual check needs b's nearest neighbour in a only for the matches that pass the ratio
-        // test (a few hundred of b's features, not all: half the work of a full second pass).
-        let nearest_in_a = |j: usize| -> usize {
-            let qd = &fb.descriptors[j * 128..(j + 1) * 128];
-            let (mut best, mut bi) = (f32::MAX, 0);
-            for i in 0..na {
-                let d = l2_sq(qd, &fa.descriptors[i * 128..(i + 1) * 128]);
-                if d < best {
-                    (best, bi) = (d, i);
-                }
-            }
-            bi
-        };
+        // Each of a's features' best and second-best neighbour in b; the mutual check needs b's
+        // nearest neighbour in a only for the matches that pass the ratio test (a few hundred of b's
+        // features, not all: half the work of a full second pass).
+        let ab: Vec<(usize, f32, f32)> = (0..na).map(|i| fb.nearest_two(fa.descriptor(i))).collect();
+        let nearest_in_a = |j: usize| fa.nearest_two(fb.descriptor(j)).0;
         let r2 = self.config.ratio * self.config.ratio;
         let mut out = Vec::new();
         for (i, &(j, best, second)) in ab.iter().enumerate() {
