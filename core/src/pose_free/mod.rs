@@ -375,7 +375,6 @@ pub fn reconstruct_pose_free_resumable(
                 // without its loop closures, if it has any (a loop that disagrees with the trajectory by
                 // more than the guards allow is more likely wrong than the whole trajectory), then with
                 // its poses held at constant velocity.
-                let mut loops_dropped = false;
                 loop {
                     add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
                     if g > 0 && config.register {
@@ -413,7 +412,8 @@ pub fn reconstruct_pose_free_resumable(
                             && ((group.contains(&p.a) && added.contains(&p.b))
                                 || (group.contains(&p.b) && added.contains(&p.a)))
                     };
-                    if !loops_dropped && pair_rays.iter().any(closing) {
+                    // (Once dropped, none are left: the second time round this goes on to hold the poses.)
+                    if pair_rays.iter().any(closing) {
                         progress(Progress::Warning(format!(
                             "{why} (typical step {:.1}): group trained again without its loop closures",
                             typical.to_degrees()
@@ -421,7 +421,6 @@ pub fn reconstruct_pose_free_resumable(
                         dropped_loops.extend(pair_rays.iter().filter(|p| closing(p)).map(|p| (p.a, p.b)));
                         pair_rays = Arc::new(pair_rays.iter().filter(|p| !closing(p)).cloned().collect());
                         trainer.set_matches(pair_rays.clone());
-                        loops_dropped = true;
                         continue;
                     }
                     progress(Progress::Warning(format!(
