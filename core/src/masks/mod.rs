@@ -4,6 +4,7 @@
 pub mod distance;
 pub mod gmm;
 pub mod maxflow;
+pub mod motion;
 pub mod propagate;
 pub mod segment;
 pub mod track;

@@ -11,6 +11,12 @@ use super::{Click, Mask, MaskError};
 use image::RgbImage;
 use rayon::prelude::*;
 
+/// What something other than colour says about each pixel (by row-major index), from -1 (the
+/// background) to 1 (the object): in tracking, the motions (`motion::MotionEvidence`).
+pub trait Evidence: Sync {
+    fn at(&self, pixel: usize) -> f32;
+}
+
 /// Proposes a mask for one image.
 pub trait Segmenter: Send + Sync {
     fn name(&self) -> String;
@@ -42,6 +48,10 @@ pub struct GraphCutConfig {
     /// unless the background, learned from the frame itself, explains it. RGB in 0..1: a uniform
     /// density over the colour cube is 0.
     pub unknown_colour_floor: f64,
+    /// In tracking: the cost (log-likelihood units) of going against [`Evidence`] of 1 or -1 (the
+    /// motions': a side of the object turning into view, whose colours the background model may
+    /// know from elsewhere in the scene, newly covers the background).
+    pub evidence_weight: f32,
 }
 
 impl Default for GraphCutConfig {
@@ -55,6 +65,7 @@ impl Default for GraphCutConfig {
             prior_band: 0.12,
             negative_patch_colour: 30.0,
             unknown_colour_floor: -3.0,
+            evidence_weight: 3.0,
         }
     }
 }
@@ -76,9 +87,16 @@ impl GraphCutSegmenter {
         Self { config }
     }
 
-    /// Re-decides the band around `prior`'s boundary with colour models learned elsewhere.
-    pub fn refine_with_models(&self, image: &RgbImage, prior: &Mask, models: (&Gmm, &Gmm)) -> Result<Mask, MaskError> {
-        self.segment_inner(image, &[], Some(prior), Some(models))
+    /// Re-decides the band around `prior`'s boundary with colour models learned elsewhere and,
+    /// when given, other evidence (weighed by [`GraphCutConfig::evidence_weight`]).
+    pub fn refine_with_models(
+        &self,
+        image: &RgbImage,
+        prior: &Mask,
+        models: (&Gmm, &Gmm),
+        evidence: Option<&dyn Evidence>,
+    ) -> Result<Mask, MaskError> {
+        self.segment_inner(image, &[], Some(prior), Some(Models { fg: models.0, bg: models.1, evidence }))
     }
 }
 
@@ -97,13 +115,21 @@ impl Segmenter for GraphCutSegmenter {
     }
 }
 
+/// Models learned elsewhere, for a cut without re-estimation (tracking).
+#[derive(Clone, Copy)]
+struct Models<'a> {
+    fg: &'a Gmm,
+    bg: &'a Gmm,
+    evidence: Option<&'a dyn Evidence>,
+}
+
 impl GraphCutSegmenter {
     fn segment_inner(
         &self,
         image: &RgbImage,
         clicks: &[Click],
         prior: Option<&Mask>,
-        models: Option<(&Gmm, &Gmm)>,
+        models: Option<Models>,
     ) -> Result<Mask, MaskError> {
         let (w, h) = (image.width() as usize, image.height() as usize);
         if let Some(p) = prior
@@ -197,7 +223,7 @@ impl GraphCutSegmenter {
         h: usize,
         mut fixed: Vec<Fixed>,
         mut label: Vec<bool>,
-        models: Option<(&Gmm, &Gmm)>,
+        models: Option<Models>,
         keep_initial: bool,
         pos: &[(f32, f32)],
         neg: &[(f32, f32)],
@@ -231,16 +257,21 @@ impl GraphCutSegmenter {
         };
         let beta = contrast_beta(rgb, w, roi);
         let initial = label.clone();
-        if let Some((fg_model, bg_model)) = models {
+        if let Some(models) = models {
             // Models learned elsewhere (the previous frame): one cut, no re-estimation, so that what the
             // prior got wrong (a finger now over the object) cannot leak into the object model.
-            let unary = Unary { fg: fg_model, bg: bg_model, fg_floor: cfg.unknown_colour_floor };
+            let unary = Unary {
+                fg: models.fg,
+                bg: models.bg,
+                fg_floor: cfg.unknown_colour_floor,
+                evidence: models.evidence.map(|e| (e, cfg.evidence_weight)),
+            };
             label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
         } else {
             for round in 0..cfg.rounds.max(1) {
                 let fitted = fit_models_marked(rgb, &label, &marked, cfg.components, round as u64);
                 let Some((fg_model, bg_model)) = fitted else { break };
-                let unary = Unary { fg: &fg_model, bg: &bg_model, fg_floor: f64::NEG_INFINITY };
+                let unary = Unary { fg: &fg_model, bg: &bg_model, fg_floor: f64::NEG_INFINITY, evidence: None };
                 label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
             }
         }
@@ -384,6 +415,8 @@ struct Unary<'a> {
     bg: &'a Gmm,
     /// Lowest object log-likelihood: a colour neither model knows counts as the object's.
     fg_floor: f64,
+    /// Evidence other than colour, and its weight.
+    evidence: Option<(&'a dyn Evidence, f32)>,
 }
 
 /// One graph cut over the region: returns the new labelling (outside the region and on fixed pixels
@@ -419,8 +452,9 @@ fn cut(
                 Fixed::Background => [0.0, HARD],
                 Fixed::Free => {
                     // Source = object: cutting the source link means "background" and costs -log p_bg.
-                    let cost_bg = (-unary.bg.log_likelihood(rgb[i])) as f32;
-                    let cost_fg = (-unary.fg.log_likelihood(rgb[i]).max(unary.fg_floor)) as f32;
+                    let said = unary.evidence.map_or(0.0, |(e, weight)| e.at(i) * weight);
+                    let cost_bg = (-unary.bg.log_likelihood(rgb[i])) as f32 + said.max(0.0);
+                    let cost_fg = (-unary.fg.log_likelihood(rgb[i]).max(unary.fg_floor)) as f32 - said.min(0.0);
                     let m = cost_bg.min(cost_fg);
                     [cost_bg - m, cost_fg - m]
                 }

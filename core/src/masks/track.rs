@@ -4,14 +4,10 @@
 //! background model claim fingers that now cover it.
 
 use super::gmm::Gmm;
-use super::segment::{GraphCutConfig, GraphCutSegmenter, Segmenter};
+use super::motion::{motions, warp};
+use super::segment::{Evidence, GraphCutConfig, GraphCutSegmenter, Segmenter};
 use super::{Click, Mask, MaskError};
 use image::RgbImage;
-use kornia_image::{Image, ImageSize};
-use kornia_imgproc::filter::scharr_spatial_gradient_float;
-use kornia_imgproc::optical_flow_pyr_lk::{
-    PyrLKParams, PyrLKPrecomputed, build_lk_precomputed, calc_optical_flow_pyr_lk_with_precomputed,
-};
 use std::sync::{Arc, Mutex};
 
 /// A frame whose mask the user made or checked (the keyframe propagation starts from): the
@@ -41,165 +37,6 @@ pub struct BuiltinTracker {
     pub segmenter: GraphCutSegmenter,
     /// The last keyframe's colours (a run propagates from one keyframe through many frames).
     memory: Mutex<Option<Remembered>>,
-}
-
-/// 2D similarity x' = s R x + t.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Similarity {
-    pub a: f64, // s cos
-    pub b: f64, // s sin
-    pub tx: f64,
-    pub ty: f64,
-}
-
-impl Similarity {
-    pub const IDENTITY: Self = Self { a: 1.0, b: 0.0, tx: 0.0, ty: 0.0 };
-
-    pub fn apply(&self, x: f64, y: f64) -> (f64, f64) {
-        (self.a * x - self.b * y + self.tx, self.b * x + self.a * y + self.ty)
-    }
-
-    pub fn inverse(&self) -> Self {
-        let d = self.a * self.a + self.b * self.b;
-        let (a, b) = (self.a / d, -self.b / d);
-        Self { a, b, tx: -(a * self.tx - b * self.ty), ty: -(b * self.tx + a * self.ty) }
-    }
-
-    /// Least-squares fit to point pairs (closed form).
-    pub fn fit(pairs: &[([f32; 2], [f32; 2])]) -> Option<Self> {
-        if pairs.len() < 2 {
-            return None;
-        }
-        let n = pairs.len() as f64;
-        let (mut mx, mut my, mut nx, mut ny) = (0.0, 0.0, 0.0, 0.0);
-        for (p, q) in pairs {
-            mx += f64::from(p[0]);
-            my += f64::from(p[1]);
-            nx += f64::from(q[0]);
-            ny += f64::from(q[1]);
-        }
-        (mx, my, nx, ny) = (mx / n, my / n, nx / n, ny / n);
-        let (mut sxx, mut sab, mut sba) = (0.0, 0.0, 0.0);
-        for (p, q) in pairs {
-            let (px, py) = (f64::from(p[0]) - mx, f64::from(p[1]) - my);
-            let (qx, qy) = (f64::from(q[0]) - nx, f64::from(q[1]) - ny);
-            sxx += px * px + py * py;
-            sab += px * qx + py * qy;
-            sba += px * qy - py * qx;
-        }
-        if sxx < 1e-9 {
-            return None;
-        }
-        let (a, b) = (sab / sxx, sba / sxx);
-        Some(Self { a, b, tx: nx - (a * mx - b * my), ty: ny - (b * mx + a * my) })
-    }
-}
-
-fn grey(img: &RgbImage) -> Result<Image<f32, 1>, MaskError> {
-    let data: Vec<f32> = img.pixels().map(|p| crate::matching::luma(p.0) / 255.0).collect();
-    Image::new(ImageSize { width: img.width() as usize, height: img.height() as usize }, data)
-        .map_err(|e| MaskError::Frame { frame: 0, reason: e.to_string() })
-}
-
-/// The object's motion between the frames: LK on a grid of points well inside the mask, forward-
-/// backward checked, and a similarity fitted with iterative outlier trimming. Identity when the
-/// object has too little texture to track.
-pub fn object_motion(from: &RgbImage, mask: &Mask, to: &RgbImage) -> Result<Similarity, MaskError> {
-    let Some((x0, y0, x1, y1)) = mask.bounding_box() else { return Ok(Similarity::IDENTITY) };
-    let inner = super::distance::distance_to(&mask.data, mask.width, mask.height, true);
-    let step = (((x1 - x0).max(y1 - y0)) / 16).max(3);
-    let mut points = Vec::new();
-    for y in (y0..=y1).step_by(step) {
-        for x in (x0..=x1).step_by(step) {
-            if inner[y * mask.width + x] > 4.0 {
-                points.push([x as f32, y as f32]);
-            }
-        }
-    }
-    if points.len() < 6 {
-        return Ok(Similarity::IDENTITY);
-    }
-    let (a, b) = (grey(from)?, grey(to)?);
-    let params = PyrLKParams::default();
-    let err = |e: kornia_imgproc::optical_flow_pyr_lk::PyrLKError| MaskError::Frame { frame: 0, reason: e.to_string() };
-    // The backward check reuses the forward pass's pyramids; only its gradients are new.
-    let forward = build_lk_precomputed(&a, &b, params.max_level).map_err(err)?;
-    let backward = reversed(&forward).map_err(|e| MaskError::Frame { frame: 0, reason: e.to_string() })?;
-    let ahead = calc_optical_flow_pyr_lk_with_precomputed(&forward, &points, None, &params).map_err(err)?;
-    let back = calc_optical_flow_pyr_lk_with_precomputed(&backward, &ahead.next_pts, None, &params).map_err(err)?;
-    let mut pairs: Vec<([f32; 2], [f32; 2])> = (0..points.len())
-        .filter(|&i| {
-            let (p, r) = (points[i], back.next_pts[i]);
-            ahead.status[i] == 1 && back.status[i] == 1 && (p[0] - r[0]).hypot(p[1] - r[1]) < 1.0
-        })
-        .map(|i| (points[i], ahead.next_pts[i]))
-        .collect();
-    let mut model = match Similarity::fit(&pairs) {
-        Some(m) if pairs.len() >= 6 => m,
-        _ => return Ok(Similarity::IDENTITY),
-    };
-    // Trim the worst residuals (points on fingers that moved differently) and refit.
-    for _ in 0..3 {
-        let mut res: Vec<f64> = pairs
-            .iter()
-            .map(|(p, q)| {
-                let (x, y) = model.apply(f64::from(p[0]), f64::from(p[1]));
-                (x - f64::from(q[0])).hypot(y - f64::from(q[1]))
-            })
-            .collect();
-        let mut sorted = res.clone();
-        sorted.sort_by(f64::total_cmp);
-        let cut = (sorted[sorted.len() / 2] * 3.0).max(1.0);
-        let kept: Vec<_> = pairs.iter().zip(res.iter_mut()).filter(|(_, r)| **r <= cut).map(|(p, _)| *p).collect();
-        if kept.len() < 6 {
-            break;
-        }
-        pairs = kept;
-        model = Similarity::fit(&pairs).unwrap_or(model);
-    }
-    Ok(model)
-}
-
-/// LK data for tracking from the next image back to the previous one: the same pyramids swapped,
-/// with the gradients of the other image.
-fn reversed(forward: &PyrLKPrecomputed) -> Result<PyrLKPrecomputed, kornia_image::ImageError> {
-    let (mut grad_x_pyr, mut grad_y_pyr) = (Vec::new(), Vec::new());
-    for img in &forward.next_pyr {
-        let mut ix = Image::from_size_val(img.size(), 0.0f32)?;
-        let mut iy = Image::from_size_val(img.size(), 0.0f32)?;
-        scharr_spatial_gradient_float(img, &mut ix, &mut iy)?;
-        grad_x_pyr.push(ix);
-        grad_y_pyr.push(iy);
-    }
-    Ok(PyrLKPrecomputed {
-        prev_pyr: forward.next_pyr.clone(),
-        next_pyr: forward.prev_pyr.clone(),
-        grad_x_pyr,
-        grad_y_pyr,
-    })
-}
-
-/// The mask moved by a similarity (nearest-neighbour inverse mapping).
-pub fn warp(mask: &Mask, motion: &Similarity) -> Mask {
-    let inv = motion.inverse();
-    let mut out = Mask::empty(mask.width, mask.height);
-    let Some((x0, y0, x1, y1)) = mask.bounding_box() else { return out };
-    // Only the forward image of the bounding box can be inside.
-    let corners = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)].map(|(x, y)| motion.apply(x as f64, y as f64));
-    let bx0 = corners.iter().map(|c| c.0).fold(f64::INFINITY, f64::min).floor().max(0.0) as usize;
-    let by0 = corners.iter().map(|c| c.1).fold(f64::INFINITY, f64::min).floor().max(0.0) as usize;
-    let bx1 = (corners.iter().map(|c| c.0).fold(f64::NEG_INFINITY, f64::max).ceil() as usize).min(mask.width - 1);
-    let by1 = (corners.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max).ceil() as usize).min(mask.height - 1);
-    for y in by0..=by1 {
-        for x in bx0..=bx1 {
-            let (sx, sy) = inv.apply(x as f64, y as f64);
-            let (sx, sy) = (sx.round(), sy.round());
-            if sx >= 0.0 && sy >= 0.0 && (sx as usize) < mask.width && (sy as usize) < mask.height {
-                out.data[y * mask.width + x] = mask.data[sy as usize * mask.width + sx as usize];
-            }
-        }
-    }
-    out
 }
 
 /// What the tracker takes from a keyframe, once per keyframe: the object's colours (its mask), the
@@ -384,8 +221,8 @@ impl BuiltinTracker {
         to: &RgbImage,
         keyframe: &KeyframeColours,
     ) -> Result<Mask, MaskError> {
-        let motion = object_motion(from, from_mask, to)?;
-        let predicted = warp(from_mask, &motion);
+        let moved = motions(from, from_mask, to)?;
+        let predicted = warp(from_mask, &moved.object);
         if predicted.area() == 0 {
             // The object left the view.
             return Ok(predicted);
@@ -394,7 +231,9 @@ impl BuiltinTracker {
         else {
             return self.segmenter.segment(to, &[], Some(&predicted));
         };
-        let first = self.segmenter.refine_with_models(to, &predicted, (&fg, &bg))?;
+        let evidence = moved.evidence(from, to);
+        let evidence = evidence.as_ref().map(|e| e as &dyn Evidence);
+        let first = self.segmenter.refine_with_models(to, &predicted, (&fg, &bg), evidence)?;
         // A cut that disagrees much with the prediction means the prediction was off (a fast turn, a
         // re-grasp): decide again over a band wide enough to reach the object.
         if first.iou(&predicted) >= WIDEN_BELOW_IOU {
@@ -406,7 +245,7 @@ impl BuiltinTracker {
         });
         // Around the first cut, unless it found nothing (then around the prediction).
         let around = if first.area() > 0 { &first } else { &predicted };
-        wide.refine_with_models(to, around, (&fg, &bg))
+        wide.refine_with_models(to, around, (&fg, &bg), evidence)
     }
 }
 
@@ -485,24 +324,6 @@ mod tests {
         let reference = Reference { image: &from, mask: &mask, clicks: &[] };
         let out = BuiltinTracker::default().propagate(&from, &mask, &to, reference).expect("no error");
         assert!(out.area() < 50, "area {}", out.area());
-    }
-
-    #[test]
-    fn similarity_fit_recovers_a_known_motion() {
-        let truth = Similarity { a: 1.02 * 0.1f64.cos(), b: 1.02 * 0.1f64.sin(), tx: 5.0, ty: -3.0 };
-        let pairs: Vec<_> = (0..20)
-            .map(|i| {
-                let p = [(i * 7 % 50) as f32, (i * 13 % 40) as f32];
-                let (x, y) = truth.apply(f64::from(p[0]), f64::from(p[1]));
-                (p, [x as f32, y as f32])
-            })
-            .collect();
-        let fit = Similarity::fit(&pairs).expect("fit");
-        assert!((fit.a - truth.a).abs() < 1e-5 && (fit.b - truth.b).abs() < 1e-5);
-        assert!((fit.tx - truth.tx).abs() < 1e-3 && (fit.ty - truth.ty).abs() < 1e-3);
-        let back = fit.inverse();
-        let (x, y) = back.apply(truth.apply(3.0, 4.0).0, truth.apply(3.0, 4.0).1);
-        assert!((x - 3.0).abs() < 1e-3 && (y - 4.0).abs() < 1e-3);
     }
 
     #[test]
