@@ -215,12 +215,16 @@ impl MotionEvidence<'_> {
     fn fit(&self, i: usize, s: usize) -> f32 {
         let w = self.width;
         let c = &self.to[3 * i..3 * i + 3];
+        let (lo, hi) = MOTION_MISMATCH;
         let mut best = i32::MAX;
-        for j in [s - w - 1, s - w, s - w + 1, s - 1, s, s + 1, s + w - 1, s + w, s + w + 1] {
+        // The centre first: most pixels match there, and any match within `lo` is a full one.
+        for j in [s, s - 1, s + 1, s - w, s + w, s - w - 1, s - w + 1, s + w - 1, s + w + 1] {
             let q = &self.from[3 * j..3 * j + 3];
             best = best.min((0..3).map(|k| (i32::from(c[k]) - i32::from(q[k])).abs()).sum::<i32>());
+            if best as f32 <= 3.0 * lo {
+                return 1.0;
+            }
         }
-        let (lo, hi) = MOTION_MISMATCH;
         1.0 - ((best as f32 / 3.0 - lo) / (hi - lo)).clamp(0.0, 1.0)
     }
 }
