@@ -152,6 +152,11 @@ pub fn motions(from: &RgbImage, mask: &Mask, to: &RgbImage) -> Result<Motions, M
 }
 
 impl Motions {
+    /// Per pixel of `from`, its distance to the outside of `from`'s mask (empty for an empty mask).
+    pub fn depth_inside(&self) -> &[f32] {
+        &self.inside
+    }
+
     /// What the two motions say about each pixel of `to`; None without a background motion.
     pub fn evidence<'a>(&'a self, from: &'a RgbImage, to: &'a RgbImage) -> Option<MotionEvidence<'a>> {
         let background = self.background?;

@@ -69,8 +69,12 @@ struct Remembered {
 
 /// The colours of a mask's pixels more than `depth` inside it.
 fn interior(image: &RgbImage, mask: &Mask, depth: f32) -> Vec<[u8; 3]> {
-    let d = super::distance::distance_to(&mask.data, mask.width, mask.height, true);
-    image.pixels().zip(&d).filter(|(_, d)| **d > depth).map(|(p, _)| p.0).collect()
+    deeper_than(image, &super::distance::distance_to(&mask.data, mask.width, mask.height, true), depth)
+}
+
+/// The colours of the pixels more than `depth` inside a mask, given each pixel's distance to its outside.
+fn deeper_than(image: &RgbImage, inside: &[f32], depth: f32) -> Vec<[u8; 3]> {
+    image.pixels().zip(inside).filter(|(_, d)| **d > depth).map(|(p, _)| p.0).collect()
 }
 
 /// Colour models for the cut in `to`: the object's mostly from the reference keyframe (the user's
@@ -79,7 +83,7 @@ fn interior(image: &RgbImage, mask: &Mask, depth: f32) -> Vec<[u8; 3]> {
 /// and from the keyframe's surroundings and negative clicks.
 fn appearance(
     keyframe: &KeyframeColours,
-    previous: (&RgbImage, &Mask),
+    previous: (&RgbImage, &[f32]),
     to: &RgbImage,
     predicted: &Mask,
     components: usize,
@@ -87,7 +91,7 @@ fn appearance(
     // The background: around the predicted mask in `to`, plus around the keyframe's mask, where the
     // user's negative clicks put what is not the object (fingers that later move over it and that
     // `to`'s own surroundings may not show).
-    let (bg, recent) = rayon::join(|| surroundings(to, predicted), || interior(previous.0, previous.1, 3.0));
+    let (bg, recent) = rayon::join(|| surroundings(to, predicted), || deeper_than(previous.0, previous.1, 3.0));
     let mut bg = bg?;
     let n = bg.len().max(1);
     bg.extend(keyframe.around.iter().step_by((keyframe.around.len() / n).max(1)));
@@ -227,8 +231,9 @@ impl BuiltinTracker {
             // The object left the view.
             return Ok(predicted);
         }
-        let Some((fg, bg)) = appearance(keyframe, (from, from_mask), to, &predicted, self.segmenter.config.components)
-        else {
+        // The previous mask's depth map is the one the motions were tracked with.
+        let previous = (from, moved.depth_inside());
+        let Some((fg, bg)) = appearance(keyframe, previous, to, &predicted, self.segmenter.config.components) else {
             return self.segmenter.segment(to, &[], Some(&predicted));
         };
         let evidence = moved.evidence(from, to);
