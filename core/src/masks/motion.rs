@@ -34,6 +34,12 @@ impl Similarity {
         Self { a, b, tx: -(a * self.tx - b * self.ty), ty: -(b * self.tx + a * self.ty) }
     }
 
+    /// How far the motion puts `p` from where it was tracked to.
+    pub fn residual(&self, (p, q): &([f32; 2], [f32; 2])) -> f64 {
+        let (x, y) = self.apply(f64::from(p[0]), f64::from(p[1]));
+        (x - f64::from(q[0])).hypot(y - f64::from(q[1]))
+    }
+
     /// Least-squares fit to point pairs (closed form).
     pub fn fit(pairs: &[([f32; 2], [f32; 2])]) -> Option<Self> {
         if pairs.len() < 2 {
@@ -208,10 +214,9 @@ impl std::fmt::Debug for MotionEvidence<'_> {
 const MOTION_MISMATCH: (f32, f32) = (12.0, 30.0);
 
 impl MotionEvidence<'_> {
-    /// Where a motion brings pixel `i` of `to` from (a pixel of `from` off its border), if anywhere.
-    fn source(&self, i: usize, motion: &Similarity) -> Option<usize> {
+    /// The pixel of `from` at a point a motion brings a pixel of `to` from, if off `from`'s border.
+    fn source(&self, (sx, sy): (f64, f64)) -> Option<usize> {
         let (w, h) = (self.width, self.height);
-        let (sx, sy) = motion.apply((i % w) as f64, (i / w) as f64);
         let (sx, sy) = (sx.round(), sy.round());
         (sx >= 1.0 && sy >= 1.0 && sx + 1.0 < w as f64 && sy + 1.0 < h as f64).then(|| sy as usize * w + sx as usize)
     }
@@ -236,12 +241,13 @@ impl MotionEvidence<'_> {
 
 impl Evidence for MotionEvidence<'_> {
     fn at(&self, i: usize) -> f32 {
-        let (o, b) = (self.source(i, &self.to_object), self.source(i, &self.to_background));
+        let (x, y) = ((i % self.width) as f64, (i / self.width) as f64);
+        let (from_object, from_background) = (self.to_object.apply(x, y), self.to_background.apply(x, y));
+        let (o, b) = (self.source(from_object), self.source(from_background));
         // Where the two motions bring x from (nearly) the same place, a match tells them apart no
         // better than `from`'s mask did: the evidence either way counts by how far apart they are.
-        let (x, y) = ((i % self.width) as f64, (i / self.width) as f64);
-        let ((ox, oy), (bx, by)) = (self.to_object.apply(x, y), self.to_background.apply(x, y));
-        let apart = (((ox - bx).hypot(oy - by) - 2.0) / 3.0).clamp(0.0, 1.0) as f32;
+        let d = (from_object.0 - from_background.0).hypot(from_object.1 - from_background.1);
+        let apart = ((d - 2.0) / 3.0).clamp(0.0, 1.0) as f32;
         let by_object = o.filter(|&s| self.motions.inside[s] > 2.0).map(|s| self.fit(i, s));
         let by_background = b.filter(|&s| self.motions.outside[s] >= 3.0).map(|s| self.fit(i, s));
         match (by_object, by_background) {
@@ -263,14 +269,7 @@ fn consensus_fit(pairs: &[([f32; 2], [f32; 2])]) -> Option<Similarity> {
         return None;
     }
     let agreeing = |m: &Similarity| -> Vec<([f32; 2], [f32; 2])> {
-        pairs
-            .iter()
-            .filter(|(p, q)| {
-                let (x, y) = m.apply(f64::from(p[0]), f64::from(p[1]));
-                (x - f64::from(q[0])).hypot(y - f64::from(q[1])) < TOLERANCE
-            })
-            .copied()
-            .collect()
+        pairs.iter().filter(|pair| m.residual(pair) < TOLERANCE).copied().collect()
     };
     // A fixed sequence of pairs (a linear congruential walk): the same frames give the same motion.
     let n = pairs.len();
@@ -303,13 +302,7 @@ fn trimmed_fit(mut pairs: Vec<([f32; 2], [f32; 2])>) -> Option<Similarity> {
         _ => return None,
     };
     for _ in 0..3 {
-        let mut res: Vec<f64> = pairs
-            .iter()
-            .map(|(p, q)| {
-                let (x, y) = model.apply(f64::from(p[0]), f64::from(p[1]));
-                (x - f64::from(q[0])).hypot(y - f64::from(q[1]))
-            })
-            .collect();
+        let mut res: Vec<f64> = pairs.iter().map(|pair| model.residual(pair)).collect();
         let mut sorted = res.clone();
         sorted.sort_by(f64::total_cmp);
         let cut = (sorted[sorted.len() / 2] * 3.0).max(1.0);
