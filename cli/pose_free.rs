@@ -47,6 +47,9 @@ pub struct MethodArgs {
     /// Ignore the loop closures in the matches (pairs farther apart that see the same side again).
     #[arg(long)]
     pub(crate) no_loop_closures: bool,
+    /// Skip solving the rotations again from the matched pairs before the refinement.
+    #[arg(long)]
+    pub(crate) no_pose_graph: bool,
 }
 
 impl MethodArgs {
@@ -61,6 +64,7 @@ impl MethodArgs {
         c.reset &= !self.no_reset;
         c.six_dof |= self.six_dof;
         c.loop_closures &= !self.no_loop_closures;
+        c.pose_graph &= !self.no_pose_graph;
         if let Some(g) = self.group_size {
             c.group_size = g.max(1);
         }

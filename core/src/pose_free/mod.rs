@@ -5,6 +5,7 @@
 pub mod cameras;
 pub mod checkpoint;
 pub mod diagnose;
+pub mod pose_graph;
 pub mod register;
 pub mod to_real;
 
@@ -95,6 +96,10 @@ pub struct PoseFreeConfig {
     pub refine: bool,
     pub refine_train: TrainConfig,
     pub refine_pose_lr: f32,
+    /// Before the refinement, the rotations are solved again from the chain and the matched pairs'
+    /// relative rotations measured on the trained surface (`pose_graph`): a loop closure's
+    /// correction spread over the frames between its ends, which the refinement cannot do.
+    pub pose_graph: bool,
     /// EPnP inlier threshold, pixels.
     pub pnp_threshold_px: f64,
     /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
@@ -162,6 +167,7 @@ impl Default for PoseFreeConfig {
             refine: true,
             refine_train,
             refine_pose_lr: 5e-4,
+            pose_graph: true,
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
@@ -568,6 +574,9 @@ pub fn reconstruct_pose_free_resumable(
         let done = match refine_done {
             Some(done) => done,
             None => {
+                if config.pose_graph {
+                    poses = solve_pose_graph(&final_trainer.fields, &pair_rays, &poses, config, focal, progress);
+                }
                 let initial = fill_missing(&poses);
                 let mut refine = config.refine_train.clone();
                 refine.seed = config.seed;
@@ -752,6 +761,27 @@ fn pin(trainer: &mut Trainer, config: &PoseFreeConfig, group: &[usize]) {
     if let Some(m) = trainer.pose_mlp_mut().filter(|_| config.pin_held) {
         group.iter().for_each(|&f| m.pin(f));
     }
+}
+
+/// The poses with their rotations made consistent with the matched pairs' (see `pose_graph`).
+fn solve_pose_graph(
+    fields: &Fields,
+    pair_rays: &[PairRays],
+    poses: &[Option<Isometry3<f64>>],
+    config: &PoseFreeConfig,
+    focal: f64,
+    progress: &mut dyn FnMut(Progress),
+) -> Vec<Option<Isometry3<f64>>> {
+    let threshold = config.register_threshold_px / focal;
+    let measured = pose_graph::measure_relative_rotations(fields, pair_rays, poses, threshold, config.seed);
+    let (solved, report) = pose_graph::average_rotations(poses, &measured, &pose_graph::GraphConfig::default());
+    let loops = measured.iter().filter(|m| m.from.abs_diff(m.to) > config.match_interval).count();
+    progress(Progress::Warning(format!(
+        "rotations solved again from {} measured relative rotations ({loops} across loops, {} ignored as too far off): \
+         frames moved by {:.1} degrees at most, {:.1} in the median",
+        report.used, report.ignored, report.max_change_deg, report.median_change_deg
+    )));
+    solved
 }
 
 /// Pins the frames that joined more than `window` frames before the newest of `added` (0: none).
