@@ -775,11 +775,10 @@ fn solve_pose_graph(
     let threshold = config.register_threshold_px / focal;
     let measured = pose_graph::measure_relative_rotations(fields, pair_rays, poses, threshold, config.seed);
     let (solved, report) = pose_graph::average_rotations(poses, &measured, &pose_graph::GraphConfig::default());
-    let loops = measured.iter().filter(|m| m.from.abs_diff(m.to) > config.match_interval).count();
     progress(Progress::Warning(format!(
-        "rotations solved again from {} measured relative rotations ({loops} across loops, {} ignored as too far off): \
+        "rotations solved again from {} measured relative rotations ({} across loops, {} ignored as too far off): \
          frames moved by {:.1} degrees at most, {:.1} in the median",
-        report.used, report.ignored, report.max_change_deg, report.median_change_deg
+        report.used, report.loops_used, report.ignored, report.max_change_deg, report.median_change_deg
     )));
     solved
 }

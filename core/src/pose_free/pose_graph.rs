@@ -17,6 +17,8 @@ pub struct RelativeRotation {
     pub from: usize,
     pub to: usize,
     pub rotation: UnitQuaternion<f64>,
+    /// Measured across a loop closure (the pair's own flag).
+    pub loop_closure: bool,
 }
 
 /// Settings of [`average_rotations`].
@@ -69,7 +71,8 @@ pub fn measure_relative_rotations(
                 let known = |f: usize| (f == from).then_some((from_pose, Matrix3::identity()));
                 let s = seed ^ (k as u64) << 1 ^ (to as u64) << 20;
                 if let Some(r) = register_frame(fields, one, to, &Matrix3::identity(), &known, threshold, s) {
-                    out.push(RelativeRotation { from, to, rotation: r.pose.rotation * from_pose.rotation.inverse() });
+                    let rotation = r.pose.rotation * from_pose.rotation.inverse();
+                    out.push(RelativeRotation { from, to, rotation, loop_closure: pair.loop_closure });
                 }
             }
             out
@@ -80,8 +83,9 @@ pub fn measure_relative_rotations(
 /// What [`average_rotations`] did.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct GraphReport {
-    /// Measurements used (within the gate).
+    /// Measurements used (within the gate), and how many of them across loop closures.
     pub used: usize,
+    pub loops_used: usize,
     pub ignored: usize,
     /// The largest and the median change of a frame's rotation, degrees.
     pub max_change_deg: f64,
@@ -119,6 +123,7 @@ pub fn average_rotations(
         }
         edges.push((to, from, m.rotation, config.measured_weight));
         report.used += 1;
+        report.loops_used += usize::from(m.loop_closure);
     }
     let mut r = start.clone();
     // Unknowns: a left rotation increment per frame but the first.
@@ -242,13 +247,23 @@ mod tests {
         let mut measured = Vec::new();
         for a in 0..n {
             for b in a + 1..(a + 6).min(n) {
-                measured.push(RelativeRotation { from: a, to: b, rotation: truth[b] * truth[a].inverse() });
+                measured.push(RelativeRotation {
+                    from: a,
+                    to: b,
+                    rotation: truth[b] * truth[a].inverse(),
+                    loop_closure: false,
+                });
             }
         }
         // Loop closures: the end against the start.
         for a in 0..5 {
             for b in n - 5..n {
-                measured.push(RelativeRotation { from: a, to: b, rotation: truth[b] * truth[a].inverse() });
+                measured.push(RelativeRotation {
+                    from: a,
+                    to: b,
+                    rotation: truth[b] * truth[a].inverse(),
+                    loop_closure: true,
+                });
             }
         }
         // An outlier, 20 degrees off.
@@ -256,9 +271,11 @@ mod tests {
             from: 30,
             to: 31,
             rotation: rot(0.35, 0.0, 0.0) * truth[31] * truth[30].inverse(),
+            loop_closure: false,
         });
         let (solved, report) = average_rotations(&drifted, &measured, &GraphConfig::default());
         assert_eq!(report.used + report.ignored, measured.len());
+        assert_eq!(report.loops_used, 25, "all 25 loop closures are within the gate");
         // The rotation from frame 0 against the truth's.
         let error = |p: &[Option<Isometry3<f64>>], i: usize| {
             let (pi, p0) = (p[i].expect("pose").rotation, p[0].expect("pose").rotation);
