@@ -3,6 +3,7 @@
 mod common;
 use common::synthetic_scan;
 
+use fmov_core::matching::match_scan_builtin;
 use fmov_core::synth::SynthOptions;
 use fmov_core::train::checkpoint;
 use fmov_core::train::data::{RayFrame, TrainData};
@@ -165,12 +166,27 @@ fn pose_free_refinement_resumes_where_it_stopped() {
         &SynthOptions { frames: 8, seed: 5, width: 160, height: 120, focal: 154.0, ..Default::default() },
     );
     let base = tiny_pose_free();
+    // With matches, so that the rotations are solved again (from measured pairs) once before the
+    // stop and once after it: a resumed run must not solve the first again, and must solve the second.
     let config = PoseFreeConfig {
         refine_train: TrainConfig { rays_per_step: 192, steps: 24, ..base.refine_train.clone() },
+        match_loss: true,
+        match_interval: 3,
+        pose_graph_again: vec![6, 16],
         ..base
     };
     let never = AtomicBool::new(false);
-    let straight = reconstruct_pose_free_resumable(&scan, &config, None, None, &mut |_| {}, &never).expect("straight");
+    let matches = match_scan_builtin(&scan, 3, &mut |_, _| {}, &never).expect("matches");
+    let solves = |warnings: &[String]| warnings.iter().filter(|w| w.starts_with("rotations solved again")).count();
+    let mut straight_warnings = Vec::new();
+    let mut note = |p: Progress| {
+        if let Progress::Warning(w) = p {
+            straight_warnings.push(w);
+        }
+    };
+    let straight =
+        reconstruct_pose_free_resumable(&scan, &config, Some(&matches), None, &mut note, &never).expect("straight");
+    assert_eq!(solves(&straight_warnings), 3, "before the refinement and twice in it: {straight_warnings:?}");
 
     let path = dir.path().join("checkpoint_pose_free.bin");
     let cancel = AtomicBool::new(false);
@@ -186,7 +202,7 @@ fn pose_free_refinement_resumes_where_it_stopped() {
         }
         _ => {}
     };
-    let first = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut stop, &cancel);
+    let first = reconstruct_pose_free_resumable(&scan, &config, Some(&matches), Some(&path), &mut stop, &cancel);
     assert!(matches!(first, Err(ReconstructError::Cancelled { .. })), "{first:?}");
     assert_eq!(refine_steps, 10, "the run did not stop in the refinement");
 
@@ -199,9 +215,10 @@ fn pose_free_refinement_resumes_where_it_stopped() {
         Progress::Step(_) => steps += 1,
         _ => {}
     };
-    let resumed = reconstruct_pose_free_resumable(&scan, &config, None, Some(&path), &mut collect, &never)
+    let resumed = reconstruct_pose_free_resumable(&scan, &config, Some(&matches), Some(&path), &mut collect, &never)
         .expect("a run to the end");
     assert!(warnings.iter().any(|w| w.starts_with("resuming the global refinement")), "{warnings:?}");
+    assert_eq!(solves(&warnings), 1, "only the solve after the stop: {warnings:?}");
     assert!(!phases.contains(&"progressive training"), "trained progressively again: {phases:?}");
     assert!(!warnings.iter().any(|w| w.starts_with("resuming progressive")), "{warnings:?}");
     assert_eq!(steps, 24 - 10, "the resumed refinement's steps");

@@ -100,6 +100,9 @@ pub struct PoseFreeConfig {
     /// relative rotations measured on the trained surface (`pose_graph`): a loop closure's
     /// correction spread over the frames between its ends, which the refinement cannot do.
     pub pose_graph: bool,
+    /// Refinement steps after which the rotations are solved again the same way, on the refined
+    /// surface (with `pose_graph`; empty: only before the refinement).
+    pub pose_graph_again: Vec<usize>,
     /// EPnP inlier threshold, pixels.
     pub pnp_threshold_px: f64,
     /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
@@ -117,6 +120,13 @@ impl Default for PoseFreeConfig {
             sdf_res: 48,
             colour_res: 48,
             view_dependent: false,
+            // The first frames' turn is only as large as the initial shape's depth allows: a small
+            // turn of a deep surface moves the texture as far as a larger one of a shallow surface.
+            // The 0.5 sphere (the object's mask is 0.7 across) put a flat box's face three times too
+            // far in front of its centre, and progressive training turned its first frames at a third
+            // to a half of their true speed (sugar box: 1-2 degrees a frame for 4); a smaller sphere
+            // errs less on flat objects and, as measured, not on round ones either.
+            init_radius: 0.3,
             ..Default::default()
         };
         let train = TrainConfig {
@@ -168,6 +178,7 @@ impl Default for PoseFreeConfig {
             refine_train,
             refine_pose_lr: 5e-4,
             pose_graph: true,
+            pose_graph_again: vec![600],
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
@@ -575,7 +586,15 @@ pub fn reconstruct_pose_free_resumable(
             Some(done) => done,
             None => {
                 if config.pose_graph {
-                    poses = solve_pose_graph(&final_trainer.fields, &pair_rays, &poses, config, focal, progress);
+                    poses = solve_pose_graph(
+                        &final_trainer.fields,
+                        &pair_rays,
+                        &poses,
+                        config,
+                        focal,
+                        "before the refinement",
+                        progress,
+                    );
                 }
                 let initial = fill_missing(&poses);
                 let mut refine = config.refine_train.clone();
@@ -597,41 +616,64 @@ pub fn reconstruct_pose_free_resumable(
         let good: Vec<usize> = usable.iter().copied().filter(|&f| poses[f].is_some()).collect();
         let pool = RayPool { newest: good, earlier: Vec::new(), newest_fraction: 1.0 };
         let steps = final_trainer.config.steps;
-        // After each step: the step's figures, and now and then a checkpoint of the refinement.
-        let mut after_step = |t: &Trainer, s: &StepStats, done: usize| -> Result<(), ReconstructError> {
-            samples += s.samples;
-            last = *s;
-            progress(Progress::Step(*s));
-            let due = last_save.elapsed().as_secs_f64() >= config.checkpoint_every_s;
-            let (Some(path), Some(refined), true) = (checkpoint, t.pose_refinement(), due) else {
-                return Ok(());
+        // The refinement in blocks, the rotations solved again between them on the refined surface
+        // (a run resumed past a block's end does not solve again: its checkpoint holds the result).
+        let mut stops: Vec<usize> =
+            config.pose_graph_again.iter().copied().filter(|&s| config.pose_graph && s < steps).collect();
+        stops.sort_unstable();
+        stops.dedup();
+        stops.push(steps);
+        let mut at = done;
+        for (k, &stop) in stops.iter().enumerate() {
+            if at >= stop {
+                continue;
+            }
+            // After each step: the step's figures, and now and then a checkpoint of the refinement.
+            let mut after_step = |t: &Trainer, s: &StepStats, done: usize| -> Result<(), ReconstructError> {
+                samples += s.samples;
+                last = *s;
+                progress(Progress::Step(*s));
+                let due = last_save.elapsed().as_secs_f64() >= config.checkpoint_every_s;
+                let (Some(path), Some(refined), true) = (checkpoint, t.pose_refinement(), due) else {
+                    return Ok(());
+                };
+                let state = checkpoint::Progressive {
+                    fingerprint: fingerprint.clone(),
+                    step: t.step,
+                    next_group: groups.len(),
+                    added: added.clone(),
+                    resets: resets.clone(),
+                    reset_ref,
+                    samples,
+                    anneal_steps: None,
+                    poses: mlp.clone(),
+                    thrown: thrown.clone(),
+                    dropped_loops: dropped_loops.clone(),
+                    refinement: Some(checkpoint::Refinement {
+                        done,
+                        poses: refined.clone(),
+                        real: real.clone(),
+                        last,
+                        progressive_s,
+                        to_real_s,
+                    }),
+                };
+                checkpoint::save(path, &t.state(&fingerprint), &state)?;
+                last_save = Instant::now();
+                Ok(())
             };
-            let state = checkpoint::Progressive {
-                fingerprint: fingerprint.clone(),
-                step: t.step,
-                next_group: groups.len(),
-                added: added.clone(),
-                resets: resets.clone(),
-                reset_ref,
-                samples,
-                anneal_steps: None,
-                poses: mlp.clone(),
-                thrown: thrown.clone(),
-                dropped_loops: dropped_loops.clone(),
-                refinement: Some(checkpoint::Refinement {
-                    done,
-                    poses: refined.clone(),
-                    real: real.clone(),
-                    last,
-                    progressive_s,
-                    to_real_s,
-                }),
-            };
-            checkpoint::save(path, &t.state(&fingerprint), &state)?;
-            last_save = Instant::now();
-            Ok(())
-        };
-        run_block_from(&mut final_trainer, pool, steps, done, cancel, &mut after_step).map_err(|e| e.at_frame(0))?;
+            run_block_from(&mut final_trainer, pool.clone(), stop, at, cancel, &mut after_step)
+                .map_err(|e| e.at_frame(0))?;
+            at = stop;
+            if k + 1 < stops.len() {
+                let current = final_trainer.current_poses().unwrap_or_default();
+                let now: Vec<Option<Isometry3<f64>>> = (0..n).map(|f| poses[f].and(current.get(f).copied())).collect();
+                let when = format!("at refinement step {stop}");
+                let solved = solve_pose_graph(&final_trainer.fields, &pair_rays, &now, config, focal, &when, progress);
+                let step = final_trainer.step;
+                final_trainer.optimise_poses(fill_missing(&solved), IDENTITY, config.refine_pose_lr, step);
+            }
+        }
         let refined = final_trainer.current_poses().unwrap_or_default();
         for f in 0..n {
             if poses[f].is_some() {
@@ -770,14 +812,15 @@ fn solve_pose_graph(
     poses: &[Option<Isometry3<f64>>],
     config: &PoseFreeConfig,
     focal: f64,
+    when: &str,
     progress: &mut dyn FnMut(Progress),
 ) -> Vec<Option<Isometry3<f64>>> {
     let threshold = config.register_threshold_px / focal;
     let measured = pose_graph::measure_relative_rotations(fields, pair_rays, poses, threshold, config.seed);
     let (solved, report) = pose_graph::average_rotations(poses, &measured, &pose_graph::GraphConfig::default());
     progress(Progress::Warning(format!(
-        "rotations solved again from {} measured relative rotations ({} across loops, {} ignored as too far off): \
-         frames moved by {:.1} degrees at most, {:.1} in the median",
+        "rotations solved again {when} from {} measured relative rotations ({} across loops, {} ignored as too \
+         far off): frames moved by {:.1} degrees at most, {:.1} in the median",
         report.used, report.loops_used, report.ignored, report.max_change_deg, report.median_change_deg
     )));
     solved
