@@ -138,10 +138,13 @@ impl Default for PoseFreeConfig {
             weight_match: 0.2,
             ..TrainConfig::default()
         };
+        // Twice the steps and eight times the pose learning rate of the first version: the poses
+        // were the slow part (100-frame occluded sugar box: HD_RMSE 4.91 -> 2.99 mm, the box's
+        // thickness 37 % -> 19 % too large; eight times the rate alone: 3.85 mm, sixteen: 4.08).
         let refine_train = TrainConfig {
-            steps: 1200,
+            steps: 2400,
             fields,
-            upsample: vec![(300, 96, 64), (700, 128, 96)],
+            upsample: vec![(600, 96, 64), (1400, 128, 96)],
             warmup_steps: 50,
             anneal_fraction: 0.0,
             // The paper's refinement has no match loss; with the loop closures it is what ties the
@@ -176,9 +179,9 @@ impl Default for PoseFreeConfig {
             pose_mlp: PoseMlpConfig::default(),
             refine: true,
             refine_train,
-            refine_pose_lr: 5e-4,
+            refine_pose_lr: 4e-3,
             pose_graph: true,
-            pose_graph_again: vec![600],
+            pose_graph_again: vec![1200],
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
@@ -473,12 +476,31 @@ pub fn reconstruct_pose_free_resumable(
                     })));
                 }
                 if config.consolidate_every > 0 && g > 0 && g % config.consolidate_every == 0 {
+                    // Undone if it throws a step, as a group's training would be: with every frame's
+                    // pose free, the frames held on a textureless stretch have nothing but the colour
+                    // to keep them (the mustard's base: steps of 6 degrees became 24-32).
+                    let saved =
+                        typical.and_then(|t| Some((t, trainer.state(&fingerprint), trainer.pose_mlp()?.clone())));
                     let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
                     run_block(&mut trainer, pool, config.consolidate_steps, cancel, &mut |s| {
                         samples += s.samples;
                         progress(Progress::Step(*s));
                     })
                     .map_err(|e| e.at_frame(group[0]))?;
+                    if let Some((typical, state, mlp)) = saved
+                        && let Some((f, d)) = trainer.pose_mlp().and_then(|m| thrown_step(&mlp, m, &added, typical))
+                    {
+                        progress(Progress::Warning(format!(
+                            "training all frames after frame {} turned frame {f} {d:.0} degrees in one step \
+                             (typical step {:.1}): undone",
+                            group[group.len() - 1],
+                            typical.to_degrees()
+                        )));
+                        trainer.rewind(state);
+                        if let Some(m) = trainer.pose_mlp_mut() {
+                            *m = mlp;
+                        }
+                    }
                 }
                 // Shape reset once the object has turned far enough since the last one (poses kept).
                 let newest = *group.last().unwrap_or(&group[0]);
