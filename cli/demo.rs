@@ -17,7 +17,8 @@ pub struct Args {
     #[arg(long)]
     threads: Option<usize>,
     /// Run the pose-free method instead of the known-pose reconstruction (on the demo's mustard
-    /// bottle, 6.7 degrees per frame, it does not keep track yet: see the README).
+    /// bottle, 6.7 degrees per frame, it keeps track of all but 2 frames, but its trajectory is
+    /// poor: see the README).
     #[arg(long)]
     pose_free: bool,
 }
