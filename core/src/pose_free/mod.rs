@@ -387,9 +387,8 @@ pub fn reconstruct_pose_free_resumable(
                 let tail: Vec<usize> = added[added.len().saturating_sub(RECENT_FRAMES)..].to_vec();
                 // The recent median step, once three frames tell the motion; both guards measure against it.
                 let typical = trainer.pose_mlp().filter(|_| tail.len() >= 3).map(|m| m.median_step(&tail));
-                let saved = (typical.is_some() && !held_groups[g])
-                    .then(|| Some((trainer.state(&fingerprint), trainer.pose_mlp()?.clone(), trainer.anneal_steps)))
-                    .flatten();
+                let saved =
+                    (typical.is_some() && !held_groups[g]).then(|| Snapshot::take(&trainer, &fingerprint)).flatten();
                 let steps = if g == 0 { config.first_steps } else { config.steps_per_group };
                 // A group whose training throws a frame or drags an earlier one is trained again: first
                 // without its loop closures, if it has any (a loop that disagrees with the trajectory by
@@ -407,23 +406,19 @@ pub fn reconstruct_pose_free_resumable(
                         pin(&mut trainer, config, group);
                     }
                     let held_frame = |f: usize| groups.iter().zip(&held_groups).any(|(gr, &h)| h && gr.contains(&f));
-                    let (Some((state, mlp, anneal)), Some(typical)) = (saved.as_ref(), typical) else { break };
+                    let (Some(saved), Some(typical)) = (saved.as_ref(), typical) else { break };
                     let Some(why) = trainer.pose_mlp().and_then(|m| {
-                        let thrown = thrown_step(mlp, m, &added, typical)
+                        let thrown = thrown_step(&saved.mlp, m, &added, typical)
                             .map(|(f, d)| format!("frame {f} turned {d:.0} degrees in one step"));
                         let trained = &added[..added.len() - group.len()];
                         thrown.or_else(|| {
-                            dragged_frame(mlp, m, trained, typical, &held_frame)
+                            dragged_frame(&saved.mlp, m, trained, typical, &held_frame)
                                 .map(|(f, d)| format!("frame {f}, trained before, was moved {d:.0} degrees"))
                         })
                     }) else {
                         break;
                     };
-                    trainer.rewind(state.clone());
-                    trainer.anneal_steps = *anneal;
-                    if let Some(m) = trainer.pose_mlp_mut() {
-                        *m = mlp.clone();
-                    }
+                    saved.clone().restore(&mut trainer);
                     added.truncate(added.len() - group.len());
                     // The group's loop closures to frames trained before it (those to later frames are not
                     // in play yet).
@@ -479,16 +474,16 @@ pub fn reconstruct_pose_free_resumable(
                     // Undone if it throws a step, as a group's training would be: with every frame's
                     // pose free, the frames held on a textureless stretch have nothing but the colour
                     // to keep them (the mustard's base: steps of 6 degrees became 24-32).
-                    let saved =
-                        typical.and_then(|t| Some((t, trainer.state(&fingerprint), trainer.pose_mlp()?.clone())));
+                    let saved = typical.and_then(|t| Some((t, Snapshot::take(&trainer, &fingerprint)?)));
                     let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
                     run_block(&mut trainer, pool, config.consolidate_steps, cancel, &mut |s| {
                         samples += s.samples;
                         progress(Progress::Step(*s));
                     })
                     .map_err(|e| e.at_frame(group[0]))?;
-                    if let Some((typical, state, mlp)) = saved
-                        && let Some((f, d)) = trainer.pose_mlp().and_then(|m| thrown_step(&mlp, m, &added, typical))
+                    if let Some((typical, saved)) = saved
+                        && let Some((f, d)) =
+                            trainer.pose_mlp().and_then(|m| thrown_step(&saved.mlp, m, &added, typical))
                     {
                         progress(Progress::Warning(format!(
                             "training all frames after frame {} turned frame {f} {d:.0} degrees in one step \
@@ -496,10 +491,7 @@ pub fn reconstruct_pose_free_resumable(
                             group[group.len() - 1],
                             typical.to_degrees()
                         )));
-                        trainer.rewind(state);
-                        if let Some(m) = trainer.pose_mlp_mut() {
-                            *m = mlp;
-                        }
+                        saved.restore(&mut trainer);
                     }
                 }
                 // Shape reset once the object has turned far enough since the last one (poses kept).
@@ -786,6 +778,31 @@ fn hold_poses(groups: &[Vec<usize>], pairs: &[PairRays]) -> Vec<bool> {
 
 /// One group's training: which frames, after which, for how many steps, whether the new frames'
 /// poses first track the fixed shape alone, and whether the poses are held (see [`hold_poses`]).
+/// Everything a block of progressive training changes, to undo it: the fields and optimisers, the
+/// Pose MLP and the annealing schedule.
+#[derive(Clone)]
+struct Snapshot {
+    state: crate::train::checkpoint::TrainerState,
+    mlp: MlpPoses,
+    anneal_steps: Option<usize>,
+}
+
+impl Snapshot {
+    /// None while the trainer has no Pose MLP (known poses: nothing to guard).
+    fn take(trainer: &Trainer, fingerprint: &str) -> Option<Self> {
+        let mlp = trainer.pose_mlp()?.clone();
+        Some(Self { state: trainer.state(fingerprint), mlp, anneal_steps: trainer.anneal_steps })
+    }
+
+    fn restore(self, trainer: &mut Trainer) {
+        trainer.rewind(self.state);
+        trainer.anneal_steps = self.anneal_steps;
+        if let Some(m) = trainer.pose_mlp_mut() {
+            *m = self.mlp;
+        }
+    }
+}
+
 struct GroupBlock<'a> {
     group: &'a [usize],
     /// All frames added so far, the group's last.
