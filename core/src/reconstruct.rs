@@ -68,7 +68,8 @@ impl Preset {
     pub fn pose_free_config(self) -> crate::pose_free::PoseFreeConfig {
         let base = crate::pose_free::PoseFreeConfig::default();
         match self {
-            Preset::Fast => crate::pose_free::PoseFreeConfig { steps_per_group: 25, first_steps: 200, ..base },
+            Preset::Fast => crate::pose_free::PoseFreeConfig { steps_per_group: 25, first_steps: 200, ..base }
+                .with_refine_steps(2400),
             Preset::Default => base,
             Preset::Quality => crate::pose_free::PoseFreeConfig { steps_per_group: 80, ..base },
         }

@@ -47,7 +47,7 @@ fn noisy_poses_are_refined_towards_the_truth() {
     let frames = noisy.iter().map(|p| RayFrame::new(p, &norm)).collect();
     let config = TrainConfig { steps: 800, upsample: vec![(300, 64, 64), (550, 96, 64)], ..TrainConfig::default() };
     let mut trainer = Trainer::new(config, data, frames);
-    trainer.optimise_poses(noisy.clone(), norm, 5e-4, 300);
+    trainer.optimise_poses(noisy.clone(), Some(0), norm, 5e-4, 300);
     for _ in 0..800 {
         let s = trainer.step();
         assert!(s.is_finite(), "diverged at step {}", s.step);

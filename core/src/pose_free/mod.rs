@@ -96,6 +96,9 @@ pub struct PoseFreeConfig {
     pub refine: bool,
     pub refine_train: TrainConfig,
     pub refine_pose_lr: f32,
+    /// The refinement holds the first frame's pose fixed (off: every frame is corrected, and the
+    /// trained fields keep the reconstruction's frame in place).
+    pub refine_hold_first: bool,
     /// Before the refinement, the rotations are solved again from the chain and the matched pairs'
     /// relative rotations measured on the trained surface (`pose_graph`): a loop closure's
     /// correction spread over the frames between its ends, which the refinement cannot do.
@@ -138,13 +141,15 @@ impl Default for PoseFreeConfig {
             weight_match: 0.2,
             ..TrainConfig::default()
         };
-        // Twice the steps and eight times the pose learning rate of the first version: the poses
-        // were the slow part (100-frame occluded sugar box: HD_RMSE 4.91 -> 2.99 mm, the box's
-        // thickness 37 % -> 19 % too large; eight times the rate alone: 3.85 mm, sixteen: 4.08).
+        // Three times the steps and eight times the pose learning rate of the first version: the
+        // poses were the slow part (100-frame occluded sugar box: HD_RMSE 4.91 -> 2.99 mm at 2400
+        // steps, 2.77 at 4000; the box's thickness 37 % -> 19 % too large at 2400; eight times the
+        // rate alone: 3.85 mm, sixteen: 4.08). The grids are upsampled and the rotations solved
+        // again at the same fractions of the steps (`with_refine_steps`).
         let refine_train = TrainConfig {
-            steps: 2400,
+            steps: REFINE_STEPS,
             fields,
-            upsample: vec![(600, 96, 64), (1400, 128, 96)],
+            upsample: refine_upsampling(REFINE_STEPS),
             warmup_steps: 50,
             anneal_fraction: 0.0,
             // The paper's refinement has no match loss; with the loop closures it is what ties the
@@ -180,13 +185,35 @@ impl Default for PoseFreeConfig {
             refine: true,
             refine_train,
             refine_pose_lr: 4e-3,
+            refine_hold_first: false,
             pose_graph: true,
-            pose_graph_again: vec![1200],
+            pose_graph_again: vec![REFINE_STEPS / 2],
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
             checkpoint_every_s: crate::reconstruct::CHECKPOINT_EVERY_S,
         }
+    }
+}
+
+/// The global refinement's steps by default (the fast preset runs 2400).
+const REFINE_STEPS: usize = 4000;
+
+/// Where a refinement of `steps` upsamples its grids: to 96^3 at a quarter of its steps (once the
+/// poses have settled on the coarse grid), to 128^3 at three fifths.
+fn refine_upsampling(steps: usize) -> Vec<(usize, usize, usize)> {
+    vec![(steps / 4, 96, 64), (steps * 3 / 5, 128, 96)]
+}
+
+impl PoseFreeConfig {
+    /// The same settings with a refinement of `steps` steps: its grids upsampled and its rotations
+    /// solved again at the same fractions of them.
+    pub fn with_refine_steps(mut self, steps: usize) -> Self {
+        let old = self.refine_train.steps.max(1);
+        self.refine_train.upsample = refine_upsampling(steps);
+        self.pose_graph_again = self.pose_graph_again.iter().map(|&s| s * steps / old).collect();
+        self.refine_train.steps = steps;
+        self
     }
 }
 
@@ -596,6 +623,7 @@ pub fn reconstruct_pose_free_resumable(
     if config.refine {
         progress(Progress::Phase("global refinement"));
         let t3 = Instant::now();
+        let held = config.refine_hold_first.then_some(0);
         let done = match refine_done {
             Some(done) => done,
             None => {
@@ -617,7 +645,7 @@ pub fn reconstruct_pose_free_resumable(
                 refine.fields.colour_res = final_trainer.fields.colour.res;
                 let mut t = Trainer::new(refine, data.clone(), identity_frames);
                 t.restore(final_trainer.fields.clone());
-                t.optimise_poses(initial, IDENTITY, config.refine_pose_lr, 0);
+                t.optimise_poses(initial, held, IDENTITY, config.refine_pose_lr, 0);
                 final_trainer = t;
                 0
             }
@@ -685,7 +713,7 @@ pub fn reconstruct_pose_free_resumable(
                 let when = format!("at refinement step {stop}");
                 let solved = solve_pose_graph(&final_trainer.fields, &pair_rays, &now, config, focal, &when, progress);
                 let step = final_trainer.step;
-                final_trainer.optimise_poses(fill_missing(&solved), IDENTITY, config.refine_pose_lr, step);
+                final_trainer.optimise_poses(fill_missing(&solved), held, IDENTITY, config.refine_pose_lr, step);
             }
         }
         let refined = final_trainer.current_poses().unwrap_or_default();
@@ -1127,6 +1155,17 @@ fn rows(p: &Isometry3<f64>) -> [[f64; 4]; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shorter_refinement_upsamples_and_solves_again_at_the_same_fractions() {
+        let full = PoseFreeConfig::default();
+        assert_eq!(full.refine_train.upsample, refine_upsampling(full.refine_train.steps));
+        assert_eq!(full.pose_graph_again, vec![full.refine_train.steps / 2]);
+        let short = full.with_refine_steps(2400);
+        assert_eq!(short.refine_train.steps, 2400);
+        assert_eq!(short.refine_train.upsample, vec![(600, 96, 64), (1440, 128, 96)]);
+        assert_eq!(short.pose_graph_again, vec![1200]);
+    }
 
     fn pair(a: usize, b: usize, count: usize) -> PairRays {
         use nalgebra::Vector3;

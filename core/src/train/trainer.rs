@@ -205,12 +205,15 @@ pub struct MatchEnds {
     pub norm_b: [f64; 2],
 }
 
-/// Poses as parameters: corrections exp(xi) T0 of initial poses; frame 0 is held fixed (it sets the
-/// frame of the reconstruction, which is otherwise free). Serialisable for the checkpoints of a
-/// refinement (its fields stay private: only a trainer makes or reads one).
+/// Poses as parameters: corrections exp(xi) T0 of initial poses; `held` is held fixed (it sets the
+/// frame of the reconstruction, which is otherwise free but for the fields, which move slowly).
+/// Serialisable for the checkpoints of a refinement (its fields stay private: only a trainer makes or
+/// reads one).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PoseRefinement {
     initial: Vec<Isometry3<f64>>,
+    #[serde(default = "first_frame")]
+    held: Option<usize>,
     norm: Normalisation,
     /// (omega, v / scale) per frame, flattened.
     params: Vec<f32>,
@@ -218,6 +221,10 @@ pub struct PoseRefinement {
     lr: f32,
     /// Poses stay put until the fields have taken shape (their early gradients are noise).
     start_step: usize,
+}
+
+fn first_frame() -> Option<usize> {
+    Some(0)
 }
 
 impl PoseRefinement {
@@ -380,11 +387,19 @@ impl Trainer {
     }
 
     /// Optimises the poses too, starting from `initial` (object-to-camera, scan units) with learning
-    /// rate `lr` (radians and normalised units per step).
-    pub fn optimise_poses(&mut self, initial: Vec<Isometry3<f64>>, norm: Normalisation, lr: f32, start_step: usize) {
+    /// rate `lr` (radians and normalised units per step); frame `held`, if any, stays where it is.
+    pub fn optimise_poses(
+        &mut self,
+        initial: Vec<Isometry3<f64>>,
+        held: Option<usize>,
+        norm: Normalisation,
+        lr: f32,
+        start_step: usize,
+    ) {
         let n = initial.len();
         self.poses = PoseModel::Corrections(PoseRefinement {
             initial,
+            held: held.filter(|&h| h < n),
             norm,
             params: vec![0.0; 6 * n],
             adam: Adam::new(6 * n),
@@ -660,7 +675,9 @@ impl Trainer {
         match &mut self.poses {
             PoseModel::Corrections(p) if self.step >= p.start_step => {
                 let mut grad: Vec<f32> = master.pose_grad.iter().flat_map(|g| g.map(|v| v as f32)).collect();
-                grad[..6].iter_mut().for_each(|g| *g = 0.0); // frame 0 is held fixed
+                if let Some(h) = p.held {
+                    grad[6 * h..6 * h + 6].iter_mut().for_each(|g| *g = 0.0);
+                }
                 p.adam.update(&mut p.params, &grad, p.lr * f);
             }
             PoseModel::Mlp(p) => p.apply_gradients(&master.pose_grad, f),
