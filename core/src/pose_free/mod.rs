@@ -804,8 +804,6 @@ fn hold_poses(groups: &[Vec<usize>], pairs: &[PairRays]) -> Vec<bool> {
         .collect()
 }
 
-/// One group's training: which frames, after which, for how many steps, whether the new frames'
-/// poses first track the fixed shape alone, and whether the poses are held (see [`hold_poses`]).
 /// Everything a block of progressive training changes, to undo it: the fields and optimisers, the
 /// Pose MLP and the annealing schedule.
 #[derive(Clone)]
@@ -831,6 +829,8 @@ impl Snapshot {
     }
 }
 
+/// One group's training: which frames, after which, for how many steps, whether the new frames'
+/// poses first track the fixed shape alone, and whether the poses are held (see [`hold_poses`]).
 struct GroupBlock<'a> {
     group: &'a [usize],
     /// All frames added so far, the group's last.
