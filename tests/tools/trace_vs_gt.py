@@ -60,8 +60,12 @@ def main(trace_path, scan, out):
             f: views.get(f, np.eye(3)) @ np.array(r).reshape(3, 3, order="F") for f, r, _ in entry["poses"]
         }
         frames = sorted(poses)
-        new, first = frames[-1], frames[0]
-        prev = frames[-2] if len(frames) > 1 else new
+        # The frame this line added (frames join in order, or, before the frame training started
+        # on, backwards after the end), and its nearest neighbour in time already there.
+        joined = [f for f in frames if before is None or f not in before]
+        new, first = (joined or frames)[-1], frames[0]
+        others = [f for f in frames if f != new]
+        prev = min(others, key=lambda f: abs(f - new)) if others else new
         step_err = degrees(turn(poses[prev], poses[new]).T @ turn(gt[prev], gt[new]))
         from_first = degrees(turn(poses[first], poses[new]).T @ turn(gt[first], gt[new]))
         moved = []

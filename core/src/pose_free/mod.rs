@@ -99,6 +99,11 @@ pub struct PoseFreeConfig {
     /// The refinement holds the first frame's pose fixed (off: every frame is corrected, and the
     /// trained fields keep the reconstruction's frame in place).
     pub refine_hold_first: bool,
+    /// Progressive training starts at the first frame with matches to the next two (see
+    /// `start_index`), and the frames before it join last, backwards. Off by default: on the
+    /// Blender mustard it kept progressive training on track better (one step thrown instead of
+    /// nine), but the refinement lost the frames joined backwards, and more (README).
+    pub start_where_matched: bool,
     /// Before the refinement, the rotations are solved again from the chain and the matched pairs'
     /// relative rotations measured on the trained surface (`pose_graph`): a loop closure's
     /// correction spread over the frames between its ends, which the refinement cannot do.
@@ -186,6 +191,7 @@ impl Default for PoseFreeConfig {
             refine_train,
             refine_pose_lr: 4e-3,
             refine_hold_first: false,
+            start_where_matched: false,
             pose_graph: true,
             pose_graph_again: vec![REFINE_STEPS / 2],
             pnp_threshold_px: 3.0,
@@ -387,7 +393,18 @@ pub fn reconstruct_pose_free_resumable(
     }
     let mut last = resumed.as_ref().map_or_else(StepStats::default, |r| r.last);
     let mut last_save = Instant::now();
-    let groups: Vec<Vec<usize>> = usable.chunks(config.group_size.max(1)).map(<[usize]>::to_vec).collect();
+    let start = if config.start_where_matched { start_index(&usable, &pair_rays) } else { 0 };
+    if start > 0 {
+        progress(Progress::Warning(format!(
+            "frames {}-{} have too few matches to start on: progressive training starts at frame {} and adds them last, backwards",
+            usable[0],
+            usable[start - 1],
+            usable[start]
+        )));
+    }
+    let groups = training_groups(&usable, start, config.group_size);
+    // The frame the shape is built around: the gauge when the rotations are solved again.
+    let first = usable.get(start).copied().unwrap_or(0);
     let mut held_groups = hold_poses(&groups, &pair_rays);
     for &g in &thrown {
         held_groups[g] = true;
@@ -411,7 +428,8 @@ pub fn reconstruct_pose_free_resumable(
             for (g, group) in groups.iter().enumerate().skip(next_group) {
                 // Where the group starts from: the motion so far, and the state to go back to if training
                 // throws a frame (below). A held group cannot: its poses do not move.
-                let tail: Vec<usize> = added[added.len().saturating_sub(RECENT_FRAMES)..].to_vec();
+                let mut tail = nearest_in_time(&added, group[0], RECENT_FRAMES);
+                tail.sort_unstable();
                 // The recent median step, once three frames tell the motion; both guards measure against it.
                 let typical = trainer.pose_mlp().filter(|_| tail.len() >= 3).map(|m| m.median_step(&tail));
                 let saved =
@@ -528,7 +546,10 @@ pub fn reconstruct_pose_free_resumable(
                 // Not while the newest frame has too few matches to the frames before it: there the trained
                 // shape is what carries the pose (a textureless side), and a fresh one would let it go.
                 let anchored = !config.match_loss || matches_to_earlier(&pair_rays, newest, &added) >= MIN_MATCHES;
-                if config.reset && turned > config.reset_degrees && anchored && g + 1 < groups.len() {
+                // Nor on the way back over the frames before the start: the shape has seen the object
+                // all round by then, and the turn from the last reset's frame says nothing.
+                let forward = newest >= first;
+                if config.reset && turned > config.reset_degrees && anchored && forward && g + 1 < groups.len() {
                     resets.push(newest);
                     reset_ref = Some(newest);
                     trainer.reset_fields();
@@ -628,15 +649,10 @@ pub fn reconstruct_pose_free_resumable(
             Some(done) => done,
             None => {
                 if config.pose_graph {
-                    poses = solve_pose_graph(
-                        &final_trainer.fields,
-                        &pair_rays,
-                        &poses,
-                        config,
-                        focal,
-                        "before the refinement",
-                        progress,
-                    );
+                    let (solved, report) =
+                        solve_pose_graph(&final_trainer.fields, &pair_rays, &poses, config, focal, first);
+                    report_pose_graph(&report, "before the refinement", progress);
+                    poses = solved;
                 }
                 let initial = fill_missing(&poses);
                 let mut refine = config.refine_train.clone();
@@ -711,7 +727,8 @@ pub fn reconstruct_pose_free_resumable(
                 let current = final_trainer.current_poses().unwrap_or_default();
                 let now: Vec<Option<Isometry3<f64>>> = (0..n).map(|f| poses[f].and(current.get(f).copied())).collect();
                 let when = format!("at refinement step {stop}");
-                let solved = solve_pose_graph(&final_trainer.fields, &pair_rays, &now, config, focal, &when, progress);
+                let (solved, report) = solve_pose_graph(&final_trainer.fields, &pair_rays, &now, config, focal, first);
+                report_pose_graph(&report, &when, progress);
                 let step = final_trainer.step;
                 final_trainer.optimise_poses(fill_missing(&solved), held, IDENTITY, config.refine_pose_lr, step);
             }
@@ -872,25 +889,28 @@ fn pin(trainer: &mut Trainer, config: &PoseFreeConfig, group: &[usize]) {
     }
 }
 
-/// The poses with their rotations made consistent with the matched pairs' (see `pose_graph`).
+/// The poses with their rotations made consistent with the matched pairs' (see `pose_graph`),
+/// frame `gauge` held.
 fn solve_pose_graph(
     fields: &Fields,
     pair_rays: &[PairRays],
     poses: &[Option<Isometry3<f64>>],
     config: &PoseFreeConfig,
     focal: f64,
-    when: &str,
-    progress: &mut dyn FnMut(Progress),
-) -> Vec<Option<Isometry3<f64>>> {
+    gauge: usize,
+) -> (Vec<Option<Isometry3<f64>>>, pose_graph::GraphReport) {
     let threshold = config.register_threshold_px / focal;
     let measured = pose_graph::measure_relative_rotations(fields, pair_rays, poses, threshold, config.seed);
-    let (solved, report) = pose_graph::average_rotations(poses, &measured, &pose_graph::GraphConfig::default());
+    pose_graph::average_rotations(poses, &measured, gauge, &pose_graph::GraphConfig::default())
+}
+
+/// Says what [`solve_pose_graph`] did, and `when`.
+fn report_pose_graph(report: &pose_graph::GraphReport, when: &str, progress: &mut dyn FnMut(Progress)) {
     progress(Progress::Warning(format!(
         "rotations solved again {when} from {} measured relative rotations ({} across loops, {} ignored as too \
          far off): frames moved by {:.1} degrees at most, {:.1} in the median",
         report.used, report.loops_used, report.ignored, report.max_change_deg, report.median_change_deg
     )));
-    solved
 }
 
 /// Pins the frames that joined more than `window` frames before the newest of `added` (0: none).
@@ -910,12 +930,45 @@ fn add_group(
 ) -> Result<(), ReconstructError> {
     let mlp = trainer.pose_mlp_mut().ok_or(ReconstructError::NoSurface)?;
     for &f in group {
-        let tail = &added[added.len().saturating_sub(RECENT_FRAMES)..];
+        let tail = nearest_in_time(added, f, RECENT_FRAMES);
         let hint = cameras[f].map(|c| c.centre_offset);
-        mlp.add_frame(f, tail, hint.filter(|_| six_dof));
+        mlp.add_frame(f, &tail, hint.filter(|_| six_dof));
         added.push(f);
     }
     Ok(())
+}
+
+/// Where progressive training starts (an index into `usable`): the first frame that, with the next
+/// two, has at least [`MIN_MATCHES`] matches to its successor. A scan that opens on a textureless
+/// side (the Blender mustard's plain base: 0-2 matches between its first frames) gives the first
+/// frames nothing but the colour of a barely known shape, and their turn ran away (47 degrees where
+/// the ground truth turns 7); started where the matches are, those frames join last, going
+/// backwards at the velocity of the frames after them, against a shape seen all round. 0 without
+/// matches or without such a frame.
+fn start_index(usable: &[usize], pairs: &[PairRays]) -> usize {
+    let count = |a: usize, b: usize| -> usize {
+        pairs.iter().filter(|p| (p.a, p.b) == (a.min(b), a.max(b))).map(|p| p.points.len()).sum()
+    };
+    usable.windows(3).position(|w| count(w[0], w[1]) >= MIN_MATCHES && count(w[1], w[2]) >= MIN_MATCHES).unwrap_or(0)
+}
+
+/// The groups of frames in the order they join: from `usable[start]` to the end, then the frames
+/// before it backwards.
+fn training_groups(usable: &[usize], start: usize, group_size: usize) -> Vec<Vec<usize>> {
+    let size = group_size.max(1);
+    let forward = usable[start..].chunks(size).map(<[usize]>::to_vec);
+    let backward: Vec<usize> = usable[..start].iter().rev().copied().collect();
+    forward.chain(backward.chunks(size).map(<[usize]>::to_vec)).collect()
+}
+
+/// Up to `k` frames of `added` nearest to frame `f` in time, the nearest last (the order
+/// [`MlpPoses::add_frame`] extrapolates from): while frames join in order, the last `k` to join.
+fn nearest_in_time(added: &[usize], f: usize, k: usize) -> Vec<usize> {
+    let mut near: Vec<usize> = added.iter().copied().filter(|&a| a != f).collect();
+    near.sort_by_key(|&a| (a.abs_diff(f), std::cmp::Reverse(a)));
+    near.truncate(k);
+    near.reverse();
+    near
 }
 
 /// Trains one group: `newest_fraction` of the rays from it and the rest from the frames before,
@@ -1041,14 +1094,16 @@ fn near_constant_velocity(mlp: &MlpPoses, f: usize, pose: &Isometry3<f64>, typic
 
 /// The trained step that grew the most (frame, degrees per frame) while `after` was trained from
 /// `before`, when it grew by more than `JUMP_FACTOR` times `typical` (radians per frame) plus
-/// `JUMP_FLOOR_DEG`: over all of `added` (in the order the frames joined), since the shared network
+/// `JUMP_FLOOR_DEG`: over all of `added` (between neighbours in time), since the shared network
 /// can move any frame; a frame new in `after` counts its whole step. A step that was already fast
 /// before does not count again: only what this training did.
 fn thrown_step(before: &MlpPoses, after: &MlpPoses, added: &[usize], typical: f64) -> Option<(usize, f64)> {
     let limit = jump_limit(typical);
     let step =
         |m: &MlpPoses, a: usize, b: usize| m.angle_between(a, b).to_radians() / (b as f64 - a as f64).abs().max(1.0);
-    added
+    let mut in_time = added.to_vec();
+    in_time.sort_unstable();
+    in_time
         .windows(2)
         .map(|w| {
             let was = if before.added[w[0]] && before.added[w[1]] { step(before, w[0], w[1]) } else { 0.0 };
@@ -1171,6 +1226,33 @@ mod tests {
         use nalgebra::Vector3;
         let end = MatchEnds { dir_a: Vector3::z(), dir_b: Vector3::z(), norm_a: [0.0; 2], norm_b: [0.0; 2] };
         PairRays { a, b, points: vec![end; count], loop_closure: false }
+    }
+
+    #[test]
+    fn training_starts_where_the_matches_do_and_adds_the_frames_before_it_backwards() {
+        // Frames 0-2 have almost no matches (a textureless side), 3 on do.
+        let mut pairs = vec![pair(0, 1, 2), pair(2, 3, 12)];
+        pairs.extend((3..7).map(|f| pair(f, f + 1, 40)));
+        let usable: Vec<usize> = (0..8).collect();
+        let start = start_index(&usable, &pairs);
+        assert_eq!(start, 3);
+        let groups = training_groups(&usable, start, 1);
+        let order: Vec<usize> = groups.iter().map(|g| g[0]).collect();
+        assert_eq!(order, [3, 4, 5, 6, 7, 2, 1, 0]);
+        assert_eq!(training_groups(&usable, start, 3), vec![vec![3, 4, 5], vec![6, 7], vec![2, 1, 0]]);
+        // Matched from the first frame, or not at all: in order.
+        let all: Vec<PairRays> = (0..7).map(|f| pair(f, f + 1, 40)).collect();
+        assert_eq!(start_index(&usable, &all), 0);
+        assert_eq!(start_index(&usable, &[]), 0);
+    }
+
+    #[test]
+    fn a_frame_extrapolates_from_the_frames_nearest_it_in_time() {
+        // Joining in order: the last frames to join.
+        assert_eq!(nearest_in_time(&[0, 1, 2, 3, 4, 5, 6, 7], 8, 3), [5, 6, 7]);
+        // Joining backwards after the end: the frames just after it, the nearest last.
+        assert_eq!(nearest_in_time(&[3, 4, 5, 6, 7, 8, 9], 2, 3), [5, 4, 3]);
+        assert_eq!(nearest_in_time(&[3, 4], 2, 6), [4, 3]);
     }
 
     /// Poses turning about y by the given steps (degrees), frame after frame.

@@ -93,11 +93,15 @@ pub struct GraphReport {
 }
 
 /// The rotations of `poses` (object -> camera) re-solved from the chain of their consecutive
-/// relative rotations and the `measured` ones; the first frame with a pose keeps its rotation (the
-/// gauge), every translation is kept (the object's centre stays where the masks put it).
+/// relative rotations and the `measured` ones; frame `gauge` keeps its rotation (the first frame
+/// with a pose when it has none), every translation is kept (the object's centre stays where the
+/// masks put it). The gauge matters beyond the relative rotations: the trained fields live in the
+/// object's frame, and every other frame turns about the gauge's pose, so it must be one the
+/// shape was fitted to (the frame progressive training started on), not one carried along.
 pub fn average_rotations(
     poses: &[Option<Isometry3<f64>>],
     measured: &[RelativeRotation],
+    gauge: usize,
     config: &GraphConfig,
 ) -> (Vec<Option<Isometry3<f64>>>, GraphReport) {
     let frames: Vec<usize> = (0..poses.len()).filter(|&f| poses[f].is_some()).collect();
@@ -107,6 +111,15 @@ pub fn average_rotations(
     }
     let mut index = vec![usize::MAX; poses.len()];
     frames.iter().enumerate().for_each(|(i, &f)| index[f] = i);
+    // The unknowns: a left rotation increment per frame but the gauge's (in indices of `frames`).
+    let held = index.get(gauge).copied().filter(|&i| i != usize::MAX).unwrap_or(0);
+    let unknown = |i: usize| -> Option<usize> {
+        match i.cmp(&held) {
+            std::cmp::Ordering::Less => Some(i),
+            std::cmp::Ordering::Equal => None,
+            std::cmp::Ordering::Greater => Some(i - 1),
+        }
+    };
     let start: Vec<UnitQuaternion<f64>> = frames.iter().filter_map(|&f| poses[f].map(|p| p.rotation)).collect();
     let rel = |r: &[UnitQuaternion<f64>], to: usize, from: usize| r[to] * r[from].inverse();
     // Edges as (to, from, measurement, weight), in indices of `frames`.
@@ -126,7 +139,6 @@ pub fn average_rotations(
         report.loops_used += usize::from(m.loop_closure);
     }
     let mut r = start.clone();
-    // Unknowns: a left rotation increment per frame but the first.
     let dim = 3 * (frames.len() - 1);
     for _ in 0..config.iterations {
         let mut h = DMatrix::<f64>::zeros(dim, dim);
@@ -136,13 +148,13 @@ pub fn average_rotations(
             let n = res.norm();
             let w = if n > config.huber { w * config.huber / n } else { w };
             for (a, ja) in [(to, &j_to), (from, &j_from)] {
-                let Some(ia) = a.checked_sub(1) else { continue };
+                let Some(ia) = unknown(a) else { continue };
                 let ga = ja.transpose() * res * w;
                 for k in 0..3 {
                     g[3 * ia + k] += ga[k];
                 }
                 for (b, jb) in [(to, &j_to), (from, &j_from)] {
-                    let Some(ib) = b.checked_sub(1) else { continue };
+                    let Some(ib) = unknown(b) else { continue };
                     let block = ja.transpose() * jb * w;
                     for (x, y) in (0..3).flat_map(|x| (0..3).map(move |y| (x, y))) {
                         h[(3 * ia + x, 3 * ib + y)] += block[(x, y)];
@@ -155,8 +167,8 @@ pub fn average_rotations(
             h[(k, k)] += 1e-9;
         }
         let Some(step) = h.cholesky().map(|c| c.solve(&-g)) else { break };
-        for i in 1..frames.len() {
-            let d = Vector3::new(step[3 * (i - 1)], step[3 * (i - 1) + 1], step[3 * (i - 1) + 2]);
+        for (i, k) in (0..frames.len()).filter_map(|i| Some((i, unknown(i)?))) {
+            let d = Vector3::new(step[3 * k], step[3 * k + 1], step[3 * k + 2]);
             r[i] = UnitQuaternion::from_scaled_axis(d) * r[i];
         }
         if step.amax() < 1e-7 {
@@ -273,7 +285,7 @@ mod tests {
             rotation: rot(0.35, 0.0, 0.0) * truth[31] * truth[30].inverse(),
             loop_closure: false,
         });
-        let (solved, report) = average_rotations(&drifted, &measured, &GraphConfig::default());
+        let (solved, report) = average_rotations(&drifted, &measured, 0, &GraphConfig::default());
         assert_eq!(report.used + report.ignored, measured.len());
         assert_eq!(report.loops_used, 25, "all 25 loop closures are within the gate");
         // The rotation from frame 0 against the truth's.
@@ -290,7 +302,12 @@ mod tests {
             // Translations are kept.
             assert_eq!(solved[i].expect("pose").translation, drifted[i].expect("pose").translation);
         }
-        // The first frame is the gauge.
+        // The first frame is the gauge; another frame may be.
         assert_eq!(solved[0].expect("pose").rotation, drifted[0].expect("pose").rotation);
+        let (other, _) = average_rotations(&drifted, &measured, 30, &GraphConfig::default());
+        assert_eq!(other[30].expect("pose").rotation, drifted[30].expect("pose").rotation);
+        for i in 0..n {
+            assert!(error(&other, i) < 1.5, "frame {i} with frame 30 held: {} degrees", error(&other, i));
+        }
     }
 }

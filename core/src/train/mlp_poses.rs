@@ -125,9 +125,12 @@ impl MlpPoses {
             }
             [.., before, last] => {
                 let (p1, p0) = (self.pose(*last), self.pose(*before));
-                let steps = (f as f64 - *last as f64) / (*last as f64 - *before as f64).max(1.0);
+                // Signed: frames may also join backwards in time (before the frame training started on).
+                let gap = *last as f64 - *before as f64;
+                let gap = if gap == 0.0 { 1.0 } else { gap };
+                let steps = (f as f64 - *last as f64) / gap;
                 let velocity = (p1.rotation * p0.rotation.inverse()).scaled_axis();
-                let cap = MAX_SPEEDUP * self.median_step(previous) * (*last as f64 - *before as f64).max(1.0);
+                let cap = MAX_SPEEDUP * self.median_step(previous) * gap.abs();
                 let velocity = if velocity.norm() > cap { velocity * (cap / velocity.norm()) } else { velocity };
                 let turn = UnitQuaternion::from_scaled_axis(velocity * steps.clamp(0.0, 4.0));
                 let d = p1.translation.z * self.base[f] / self.base[*last];
@@ -321,6 +324,21 @@ mod tests {
         assert!((poses.angle_between(1, 2) - 5.0).abs() < 1e-6);
         assert!((poses.angle_between(0, 2) - 10.0).abs() < 1e-6);
         assert!((poses.pose(2).translation.z - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_frame_joining_backwards_continues_the_motion_backwards() {
+        let mut poses = MlpPoses::new(PoseMlpConfig::default(), vec![2.0; 6], 1e-3, 1);
+        // Frames 3, 4, 5 trained, turning 5 degrees a frame about y; frame 2 joins from them.
+        poses.add_frame(3, &[], None);
+        for f in [4, 5] {
+            let turn = UnitQuaternion::from_euler_angles(0.0, 5f64.to_radians(), 0.0);
+            let before = poses.pose(f - 1);
+            poses.add_frame_at(f, &Isometry3::from_parts(before.translation, turn * before.rotation), None);
+        }
+        poses.add_frame(2, &[5, 4, 3], None);
+        assert!((poses.angle_between(2, 3) - 5.0).abs() < 1e-6, "{}", poses.angle_between(2, 3));
+        assert!((poses.angle_between(2, 4) - 10.0).abs() < 1e-6);
     }
 
     #[test]
