@@ -20,7 +20,7 @@ use crate::train::data::{Normalisation, RayFrame, TrainData};
 use crate::train::mlp_poses::MlpPoses;
 use crate::train::trainer::{MatchEnds, PairRays, RayPool, StepStats, TrainConfig, Trainer};
 use cameras::{CameraModel, RayCamera, ray_camera};
-use nalgebra::{Isometry3, Matrix3, Point2};
+use nalgebra::{Isometry3, Matrix3, Point2, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -104,6 +104,11 @@ pub struct PoseFreeConfig {
     /// Blender mustard it kept progressive training on track better (one step thrown instead of
     /// nine), but the refinement lost the frames joined backwards, and more (README).
     pub start_where_matched: bool,
+    /// In the global refinement, frames with fewer than [`MIN_MATCHES`] matches to any other frame
+    /// are not corrected: they are put between their matched neighbours at constant velocity (after
+    /// each solve of the rotations, and at the end), and hold there (see `unmatched_frames`). Off by
+    /// default: on the Blender and the synthetic mustard it improved RPE but not the shape (README).
+    pub refine_interpolate_unmatched: bool,
     /// Before the refinement, the rotations are solved again from the chain and the matched pairs'
     /// relative rotations measured on the trained surface (`pose_graph`): a loop closure's
     /// correction spread over the frames between its ends, which the refinement cannot do.
@@ -192,6 +197,7 @@ impl Default for PoseFreeConfig {
             refine_pose_lr: 4e-3,
             refine_hold_first: false,
             start_where_matched: false,
+            refine_interpolate_unmatched: false,
             pose_graph: true,
             pose_graph_again: vec![REFINE_STEPS / 2],
             pnp_threshold_px: 3.0,
@@ -645,6 +651,8 @@ pub fn reconstruct_pose_free_resumable(
         progress(Progress::Phase("global refinement"));
         let t3 = Instant::now();
         let held = config.refine_hold_first.then_some(0);
+        let unmatched =
+            if config.refine_interpolate_unmatched { unmatched_frames(&usable, &pair_rays) } else { Vec::new() };
         let done = match refine_done {
             Some(done) => done,
             None => {
@@ -654,6 +662,7 @@ pub fn reconstruct_pose_free_resumable(
                     report_pose_graph(&report, "before the refinement", progress);
                     poses = solved;
                 }
+                poses = between_neighbours(&poses, &unmatched);
                 let initial = fill_missing(&poses);
                 let mut refine = config.refine_train.clone();
                 refine.seed = config.seed;
@@ -662,6 +671,7 @@ pub fn reconstruct_pose_free_resumable(
                 let mut t = Trainer::new(refine, data.clone(), identity_frames);
                 t.restore(final_trainer.fields.clone());
                 t.optimise_poses(initial, held, IDENTITY, config.refine_pose_lr, 0);
+                t.pin_refined_poses(&unmatched);
                 final_trainer = t;
                 0
             }
@@ -729,8 +739,10 @@ pub fn reconstruct_pose_free_resumable(
                 let when = format!("at refinement step {stop}");
                 let (solved, report) = solve_pose_graph(&final_trainer.fields, &pair_rays, &now, config, focal, first);
                 report_pose_graph(&report, &when, progress);
+                let solved = between_neighbours(&solved, &unmatched);
                 let step = final_trainer.step;
                 final_trainer.optimise_poses(fill_missing(&solved), held, IDENTITY, config.refine_pose_lr, step);
+                final_trainer.pin_refined_poses(&unmatched);
             }
         }
         let refined = final_trainer.current_poses().unwrap_or_default();
@@ -739,6 +751,8 @@ pub fn reconstruct_pose_free_resumable(
                 poses[f] = refined.get(f).copied();
             }
         }
+        // The held frames follow where their neighbours' refinement went.
+        poses = between_neighbours(&poses, &unmatched);
         phases.push(PhaseTime { phase: "global refinement", wall_s: t3.elapsed().as_secs_f64() });
     }
     progress(Progress::Phase("meshing"));
@@ -1144,6 +1158,77 @@ fn jump_limit(typical: f64) -> f64 {
     JUMP_FACTOR * typical + JUMP_FLOOR_DEG.to_radians()
 }
 
+/// The usable frames with fewer than [`MIN_MATCHES`] matches to all other frames together. The
+/// refinement has only their colour and silhouette to correct them by, and where that is all
+/// progressive training had it held them; on the Blender mustard (plain yellow, 0 matches on the
+/// base and where the fingers cover the label) the refinement turned such stretches 16-21 degrees
+/// against their matched neighbours (frames 12-13, 33, 41, 47), and frames 0-2 (joined backwards)
+/// by 50-86.
+fn unmatched_frames(usable: &[usize], pairs: &[PairRays]) -> Vec<usize> {
+    if pairs.is_empty() {
+        return Vec::new();
+    }
+    usable.iter().copied().filter(|&f| matches_to_earlier(pairs, f, usable) < MIN_MATCHES).collect()
+}
+
+/// `poses` with each run of consecutive `unmatched` frames put between the matched frames on either
+/// side at constant velocity (rotation along the geodesic, translation on the line), or, at either
+/// end of the scan, continued at the mean velocity of the (up to three) steps after or before it.
+/// Frames without a pose, and runs with no matched frame to go by, are left as they are.
+fn between_neighbours(poses: &[Option<Isometry3<f64>>], unmatched: &[usize]) -> Vec<Option<Isometry3<f64>>> {
+    let n = poses.len();
+    let free = |f: usize| poses[f].is_some() && !unmatched.contains(&f);
+    let mut out = poses.to_vec();
+    let mut f = 0;
+    while f < n {
+        if free(f) || poses[f].is_none() {
+            f += 1;
+            continue;
+        }
+        let end = (f..n).find(|&g| free(g) || poses[g].is_none()).unwrap_or(n);
+        let before = f.checked_sub(1).filter(|&g| free(g));
+        let after = Some(end).filter(|&g| g < n && free(g));
+        // The pose at frame g from pose `a` at frame i moving at `velocity` (rotation vector and
+        // translation per frame).
+        let go = |a: &Isometry3<f64>, i: usize, w: &Vector3<f64>, v: &Vector3<f64>, g: usize| {
+            let k = g as f64 - i as f64;
+            Isometry3::from_parts(
+                (a.translation.vector + v * k).into(),
+                UnitQuaternion::from_scaled_axis(w * k) * a.rotation,
+            )
+        };
+        let velocity = |a: usize, b: usize| -> Option<(Vector3<f64>, Vector3<f64>)> {
+            let (pa, pb) = (poses[a]?, poses[b]?);
+            let k = b as f64 - a as f64;
+            Some((
+                (pb.rotation * pa.rotation.inverse()).scaled_axis() / k,
+                (pb.translation.vector - pa.translation.vector) / k,
+            ))
+        };
+        let placed = match (before, after) {
+            (Some(a), Some(b)) => velocity(a, b).map(|(w, v)| (a, w, v)),
+            (Some(a), None) => {
+                let from = (a.saturating_sub(3)..a).find(|&g| free(g) && (g..=a).all(free));
+                from.and_then(|g| velocity(g, a)).map(|(w, v)| (a, w, v))
+            }
+            (None, Some(b)) => {
+                let to = ((b + 1)..=(b + 3).min(n - 1)).rev().find(|&g| (b..=g).all(free));
+                to.and_then(|g| velocity(b, g)).map(|(w, v)| (b, w, v))
+            }
+            (None, None) => None,
+        };
+        if let Some((a, w, v)) = placed
+            && let Some(pa) = poses[a]
+        {
+            for (g, slot) in out.iter_mut().enumerate().take(end).skip(f) {
+                *slot = Some(go(&pa, a, &w, &v, g));
+            }
+        }
+        f = end;
+    }
+    out
+}
+
 /// Frames without a pose take their nearest neighbour's (they are not trained on, only carried).
 fn fill_missing(poses: &[Option<Isometry3<f64>>]) -> Vec<Isometry3<f64>> {
     (0..poses.len())
@@ -1253,6 +1338,40 @@ mod tests {
         // Joining backwards after the end: the frames just after it, the nearest last.
         assert_eq!(nearest_in_time(&[3, 4, 5, 6, 7, 8, 9], 2, 3), [5, 4, 3]);
         assert_eq!(nearest_in_time(&[3, 4], 2, 6), [4, 3]);
+    }
+
+    #[test]
+    fn unmatched_frames_are_put_between_their_matched_neighbours() {
+        use nalgebra::Translation3;
+        // Truth: 5 degrees a frame about y, 1 cm a frame along x.
+        let truth = |f: usize| {
+            Isometry3::from_parts(
+                Translation3::new(0.01 * f as f64, 0.0, 0.5),
+                UnitQuaternion::from_euler_angles(0.0, (5.0 * f as f64).to_radians(), 0.0),
+            )
+        };
+        let mut poses: Vec<Option<Isometry3<f64>>> = (0..12).map(|f| Some(truth(f))).collect();
+        // Frames 0-1 (the start), 5-7 (the middle) and 11 (the end) unmatched, and thrown off.
+        let unmatched = [0, 1, 5, 6, 7, 11];
+        for &f in &unmatched {
+            poses[f] = Some(Isometry3::from_parts(Translation3::new(0.3, 0.0, 0.5), UnitQuaternion::identity()));
+        }
+        poses[9] = None;
+        let placed = between_neighbours(&poses, &unmatched);
+        for f in [0, 1, 5, 6, 7] {
+            let p = placed[f].expect("pose");
+            assert!(p.rotation.angle_to(&truth(f).rotation).to_degrees() < 1e-6, "frame {f}");
+            assert!((p.translation.vector - truth(f).translation.vector).norm() < 1e-9, "frame {f}");
+        }
+        // Frame 11 has one matched frame before it (10; 9 has no pose): nothing to take a velocity from.
+        assert_eq!(placed[11], poses[11]);
+        assert_eq!(placed[9], None);
+        for f in [2, 3, 4, 8, 10] {
+            assert_eq!(placed[f], poses[f]);
+        }
+        let pairs: Vec<PairRays> = (2..5).map(|f| pair(f, f + 1, 40)).chain([pair(8, 10, 40)]).collect();
+        assert_eq!(unmatched_frames(&(0..12).collect::<Vec<_>>(), &pairs), [0, 1, 6, 7, 9, 11]);
+        assert!(unmatched_frames(&[0, 1, 2], &[]).is_empty());
     }
 
     /// Poses turning about y by the given steps (degrees), frame after frame.

@@ -214,6 +214,9 @@ pub struct PoseRefinement {
     initial: Vec<Isometry3<f64>>,
     #[serde(default = "first_frame")]
     held: Option<usize>,
+    /// Frames whose corrections stay zero: their poses are the initial ones ([`Trainer::pin_refined_poses`]).
+    #[serde(default)]
+    pinned: Vec<usize>,
     norm: Normalisation,
     /// (omega, v / scale) per frame, flattened.
     params: Vec<f32>,
@@ -400,6 +403,7 @@ impl Trainer {
         self.poses = PoseModel::Corrections(PoseRefinement {
             initial,
             held: held.filter(|&h| h < n),
+            pinned: Vec::new(),
             norm,
             params: vec![0.0; 6 * n],
             adam: Adam::new(6 * n),
@@ -408,6 +412,14 @@ impl Trainer {
         });
         for w in &mut self.workers {
             w.pose_grad = vec![[0.0; 6]; n];
+        }
+    }
+
+    /// Keeps `frames` at their initial poses while [`Trainer::optimise_poses`] corrects the others
+    /// (nothing to do for other pose models).
+    pub fn pin_refined_poses(&mut self, frames: &[usize]) {
+        if let PoseModel::Corrections(p) = &mut self.poses {
+            p.pinned = frames.iter().copied().filter(|&f| f < p.initial.len()).collect();
         }
     }
 
@@ -675,7 +687,7 @@ impl Trainer {
         match &mut self.poses {
             PoseModel::Corrections(p) if self.step >= p.start_step => {
                 let mut grad: Vec<f32> = master.pose_grad.iter().flat_map(|g| g.map(|v| v as f32)).collect();
-                if let Some(h) = p.held {
+                for h in p.held.iter().chain(&p.pinned) {
                     grad[6 * h..6 * h + 6].iter_mut().for_each(|g| *g = 0.0);
                 }
                 p.adam.update(&mut p.params, &grad, p.lr * f);
