@@ -107,8 +107,9 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     }
     let virtual_poses: serde_json::Value = read_json(&out.join("virtual_poses.json"));
     assert_eq!(virtual_poses["frames"].as_array().map(Vec::len), Some(40));
-    // Measured (release, AMD EPYC): auc_ate 9.56, rpe_r 0.27 deg, hd_rmse 1.61 mm (8.95, 0.60, 1.74 mm before
-    // the 0.3 initial sphere and the second rotation solve; 8.07, 1.05, 2.09 mm before `pose_graph`).
+    // Measured (release, AMD EPYC): auc_ate 9.72, rpe_r 0.18 deg, hd_rmse 1.37 mm (9.56, 0.27, 1.61 mm in
+    // 18b2513, one rotation solve in the refinement instead of three; 8.95, 0.60, 1.74 mm before the 0.3
+    // initial sphere and the second rotation solve; 8.07, 1.05, 2.09 mm before `pose_graph`).
     const AUC_MIN: f64 = 6.5;
     const RPE_R_MAX: f64 = 2.0;
     const HD_MAX: f64 = 5.0;

@@ -114,7 +114,10 @@ pub struct PoseFreeConfig {
     /// correction spread over the frames between its ends, which the refinement cannot do.
     pub pose_graph: bool,
     /// Refinement steps after which the rotations are solved again the same way, on the refined
-    /// surface (with `pose_graph`; empty: only before the refinement).
+    /// surface (with `pose_graph`; empty: only before the refinement). By default at a quarter, a half
+    /// and three quarters of the steps: each solve moves the frames less than the one before (on the
+    /// sugar box 12, 6, 4 and 2 degrees in the median), and once in the middle left the sugar box's
+    /// drift where three solves take it out (AUC_ATE 6.76 -> 8.61).
     pub pose_graph_again: Vec<usize>,
     /// EPnP inlier threshold, pixels.
     pub pnp_threshold_px: f64,
@@ -199,7 +202,7 @@ impl Default for PoseFreeConfig {
             start_where_matched: false,
             refine_interpolate_unmatched: false,
             pose_graph: true,
-            pose_graph_again: vec![REFINE_STEPS / 2],
+            pose_graph_again: vec![REFINE_STEPS / 4, REFINE_STEPS / 2, 3 * REFINE_STEPS / 4],
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
@@ -1300,11 +1303,11 @@ mod tests {
     fn a_shorter_refinement_upsamples_and_solves_again_at_the_same_fractions() {
         let full = PoseFreeConfig::default();
         assert_eq!(full.refine_train.upsample, refine_upsampling(full.refine_train.steps));
-        assert_eq!(full.pose_graph_again, vec![full.refine_train.steps / 2]);
+        assert_eq!(full.pose_graph_again, vec![1000, 2000, 3000]);
         let short = full.with_refine_steps(2400);
         assert_eq!(short.refine_train.steps, 2400);
         assert_eq!(short.refine_train.upsample, vec![(600, 96, 64), (1440, 128, 96)]);
-        assert_eq!(short.pose_graph_again, vec![1200]);
+        assert_eq!(short.pose_graph_again, vec![600, 1200, 1800]);
     }
 
     fn pair(a: usize, b: usize, count: usize) -> PairRays {
