@@ -104,8 +104,16 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             if args.log_every > 0 && s.step % args.log_every == 0 {
                 bar.suspend(|| {
                     eprintln!(
-                        "step {:5}  loss {:.4}  rgb {:.4}  mask {:.4}  eik {:.4}  inv_s {:.1}  samples/ray {:.1}  occupied {:.3}",
-                        s.step, s.loss, s.colour_l1, s.mask_bce, s.eikonal, s.inv_s, s.samples as f32 / s.rays as f32, s.occupied
+                        "step {:5}  loss {:.4}  rgb {:.4}  mask {:.4}  eik {:.4}  inv_s {:.1}  samples/ray {:.1} ({:.1} composited)  occupied {:.3}",
+                        s.step,
+                        s.loss,
+                        s.colour_l1,
+                        s.mask_bce,
+                        s.eikonal,
+                        s.inv_s,
+                        s.samples as f32 / s.rays as f32,
+                        s.composited as f32 / s.rays as f32,
+                        s.occupied
                     )
                 });
             }
@@ -246,8 +254,15 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
             if args.log_every > 0 && s.step % args.log_every == 0 {
                 bar.suspend(|| {
                     eprintln!(
-                        "step {:5}  rgb {:.4}  mask {:.4}  eik {:.4}  match {:.2} px  inv_s {:.1}",
-                        s.step, s.colour_l1, s.mask_bce, s.eikonal, s.match_px, s.inv_s
+                        "step {:5}  rgb {:.4}  mask {:.4}  eik {:.4}  match {:.2} px  inv_s {:.1}  samples/ray {:.1} ({:.1} composited)",
+                        s.step,
+                        s.colour_l1,
+                        s.mask_bce,
+                        s.eikonal,
+                        s.match_px,
+                        s.inv_s,
+                        s.samples as f32 / s.rays as f32,
+                        s.composited as f32 / s.rays as f32
                     )
                 });
             }

@@ -125,17 +125,29 @@ impl Fields {
     /// SDF and its gradient at `x`; writes the colour MLP's input for the view `view` into
     /// `mlp_input` (features, normal, view), which the caller runs alone or in a batch.
     pub fn geometry(&self, x: &Vector3<f32>, view: &Vector3<f32>, mlp_input: &mut [f32]) -> PointEval {
+        let mut point = self.sdf_point(x);
+        self.colour_input(x, view, &mut point, mlp_input);
+        point
+    }
+
+    /// The SDF part of [`Self::geometry`]: its `colour_cell` is a placeholder until
+    /// [`Self::colour_input`] fills it in.
+    pub fn sdf_point(&self, x: &Vector3<f32>) -> PointEval {
         let sdf_cell = self.sdf.cell(x);
         let sdf = self.sdf.value(&sdf_cell, 0);
         let gradient = self.sdf.gradient(&sdf_cell, 0);
-        let colour_cell = self.colour.cell(x);
+        PointEval { sdf_cell, colour_cell: sdf_cell, sdf, gradient }
+    }
+
+    /// The colour part of [`Self::geometry`] for a point from [`Self::sdf_point`].
+    pub fn colour_input(&self, x: &Vector3<f32>, view: &Vector3<f32>, point: &mut PointEval, mlp_input: &mut [f32]) {
+        point.colour_cell = self.colour.cell(x);
         let f = self.colour.channels;
-        self.colour.values(&colour_cell, &mut mlp_input[..f]);
-        let n = gradient / gradient.norm().max(1e-6);
+        self.colour.values(&point.colour_cell, &mut mlp_input[..f]);
+        let n = point.gradient / point.gradient.norm().max(1e-6);
         mlp_input[f..f + 3].copy_from_slice(n.as_slice());
         let view = if self.view_dependent { *view } else { Vector3::new(n.dot(view), 0.0, 0.0) };
         mlp_input[f + 3..f + 6].copy_from_slice(view.as_slice());
-        PointEval { sdf_cell, colour_cell, sdf, gradient }
     }
 
     /// Colour at `x` seen along `view`.

@@ -63,6 +63,17 @@ pub fn annealed_cos(cos: f32, anneal: f32) -> (f32, f32) {
     (value, dvalue)
 }
 
+/// The opacity of one section (`alpha_i` above) from its SDF, cosine and length alone: what tells,
+/// before any colour is evaluated, where a ray's transmittance runs out (`composite` computes the
+/// same value).
+#[inline]
+pub fn section_alpha(sdf: f32, cos: f32, delta: f32, inv_s: f32, anneal: f32) -> f32 {
+    let (c, _) = annealed_cos(cos, anneal);
+    let prev_cdf = sigmoid((sdf - c * delta * 0.5) * inv_s);
+    let next_cdf = sigmoid((sdf + c * delta * 0.5) * inv_s);
+    ((prev_cdf - next_cdf + EPS) / (prev_cdf + EPS)).clamp(0.0, 1.0)
+}
+
 /// Forward pass; `states` must have the length of `samples`.
 pub fn composite(samples: &[Sample], inv_s: f32, anneal: f32, states: &mut [SampleState]) -> RayOutput {
     let mut t = 1.0;
@@ -159,6 +170,19 @@ mod tests {
         // The d_weight term stands for a loss that weights per-sample values (the match loss).
         let weighted: f32 = samples.iter().zip(&st).map(|(s, st)| s.d_weight * st.weight).sum();
         f64::from(0.3 * o.rgb[0] - 0.8 * o.rgb[1] + 0.5 * o.rgb[2] + 1.7 * o.opacity + weighted)
+    }
+
+    #[test]
+    fn section_alpha_is_the_alpha_composite_uses() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for (inv_s, anneal) in [(20.0, 0.3), (300.0, 1.0), (5.0, 0.0)] {
+            let samples = ray(&mut rng, 24);
+            let mut st = vec![SampleState::default(); samples.len()];
+            composite(&samples, inv_s, anneal, &mut st);
+            for (s, st) in samples.iter().zip(&st) {
+                assert_eq!(section_alpha(s.sdf, s.cos, s.delta, inv_s, anneal), st.alpha);
+            }
+        }
     }
 
     #[test]

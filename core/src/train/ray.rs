@@ -5,7 +5,7 @@
 use crate::field::fields::{Fields, PointEval};
 use crate::field::grid::{GridGrad, values_spatial_grad};
 use crate::field::mlp::MlpBatch;
-use crate::render::neus::{Sample, SampleGrad, SampleState, composite, composite_backward};
+use crate::render::neus::{Sample, SampleGrad, SampleState, composite, composite_backward, section_alpha};
 use crate::render::occupancy::{Occupancy, sphere_bounds};
 use crate::render::sampler::{SamplerConfig, SamplerScratch, sample_ray};
 use nalgebra::Vector3;
@@ -59,6 +59,7 @@ pub(super) struct Worker {
     pub(super) match_px: f64,
     pub(super) match_rays: usize,
     pub(super) samples: usize,
+    pub(super) composited: usize,
     /// The colour MLP's activations for all samples of the ray being rendered.
     pub(super) colour: MlpBatch,
     /// One sample's colour MLP input on its way into the batch, then its dL/dinput on the way out.
@@ -87,6 +88,7 @@ impl Worker {
             match_px: 0.0,
             match_rays: 0,
             samples: 0,
+            composited: 0,
             colour: MlpBatch::default(),
             mlp_row: vec![0.0; fields.mlp.input_size()],
             sampler: SamplerScratch::default(),
@@ -111,6 +113,7 @@ impl Worker {
         self.match_px = 0.0;
         self.match_rays = 0;
         self.samples = 0;
+        self.composited = 0;
         self.pose_grad.iter_mut().for_each(|g| *g = [0.0; 6]);
     }
 }
@@ -229,28 +232,48 @@ pub(super) fn render_samples(
     matching: Option<(&MatchProjection, &super::data::Normalisation)>,
 ) -> Option<[f64; 6]> {
     let target_opacity = if job.inside_mask { 1.0 } else { 0.0 };
-    let k = w.t.len();
+    let inv_s = fields.inv_s();
+    // The SDF at every sample; the colour and the compositing only up to where the transmittance
+    // runs out. Past that point a sample's weight, and every gradient through it, is below
+    // TERMINATION: a ray through a solid object marches through its back as far as through its
+    // front, so this leaves out a large share of the colour MLP's work. Those samples keep their
+    // Eikonal term (below).
+    let all = w.t.len();
+    w.points.clear();
+    let mut k = all;
+    let mut transmittance = 1.0f32;
+    for i in 0..all {
+        let x = job.origin + job.dir * w.t[i];
+        let p = fields.sdf_point(&x);
+        if k == all {
+            if transmittance < TERMINATION {
+                k = i;
+            } else {
+                transmittance *= 1.0 - section_alpha(p.sdf, job.dir.dot(&p.gradient), w.delta[i], inv_s, anneal);
+            }
+        }
+        w.points.push(p);
+    }
     // Buffers grow to the longest ray seen, then stay (no allocation in the steady state).
     if w.states.len() < k {
         w.states.resize(k, SampleState::default());
         w.grads.resize(k, SampleGrad::default());
     }
     w.colour.resize(&fields.mlp, k);
-    w.points.clear();
     w.neus.clear();
     for i in 0..k {
         let x = job.origin + job.dir * w.t[i];
-        w.points.push(fields.geometry(&x, &job.dir, &mut w.mlp_row));
+        fields.colour_input(&x, &job.dir, &mut w.points[i], &mut w.mlp_row);
         w.colour.set_input(i, &w.mlp_row);
     }
-    // The colour of all the ray's samples in one batched pass.
+    // The colour of the ray's samples in one batched pass.
     fields.mlp.forward_batch(&mut w.colour);
-    for (i, p) in w.points.iter().enumerate() {
+    for (i, p) in w.points[..k].iter().enumerate() {
         let rgb = [w.colour.output(i, 0), w.colour.output(i, 1), w.colour.output(i, 2)];
         w.neus.push(Sample { sdf: p.sdf, cos: job.dir.dot(&p.gradient), delta: w.delta[i], rgb, d_weight: 0.0 });
     }
-    w.samples += k;
-    let inv_s = fields.inv_s();
+    w.samples += all;
+    w.composited += k;
     let out = composite(&w.neus, inv_s, anneal, &mut w.states[..k]);
 
     // Match loss (Eq. 4): sum_k w_k |project_b(x_k) - u_b|_1. Its gradient with respect to the weights
@@ -369,8 +392,27 @@ pub(super) fn render_samples(
             rg.dir += d_x * w.t[i] + g * w.grads[i].cos + d_view;
         }
     }
+    // Past the cut: the Eikonal term alone.
+    for i in k..all {
+        let p = &w.points[i];
+        let g = p.gradient;
+        let norm = g.norm().max(1e-6);
+        let eik = norm - 1.0;
+        w.eikonal += f64::from(eik * eik);
+        let d_g = g * (scales.eikonal * 2.0 * eik / norm);
+        w.sdf_grad.add_value_and_gradient(&p.sdf_cell, 0, 0.0, &d_g);
+        if let Some(rg) = ray_grad.as_deref_mut() {
+            let d_x = fields.sdf.hessian(&p.sdf_cell, 0) * d_g;
+            rg.origin += d_x;
+            rg.dir += d_x * w.t[i];
+        }
+    }
     matching.map(|_| other_pose)
 }
+
+/// Transmittance below which a ray's remaining samples are neither coloured nor composited (as
+/// Instant-NGP's early ray termination).
+const TERMINATION: f32 = 1e-4;
 
 /// Reprojection errors beyond this (pixels, L1) count as this much and pull no further: a wrong
 /// match, or a sample far from the surface, should not drag a pose across the image.
@@ -529,13 +571,22 @@ pub(super) mod tests {
     #[test]
     fn ray_gradient_matches_finite_differences() {
         for view_dependent in [true, false] {
-            check_ray_gradient(view_dependent, true, 0.0);
+            check_ray_gradient(view_dependent, true, 0.0, None);
         }
         // Rays outside the mask: through the object (opacity above the knee, where the BCE turns
         // linear) and grazing its edge (below the knee).
         for offset in [0.0, 0.4] {
-            check_ray_gradient(false, false, offset);
+            check_ray_gradient(false, false, offset, None);
         }
+    }
+
+    /// A sharp surface: the ray's transmittance runs out inside the object, the samples behind the
+    /// cut keep only their Eikonal term, and the gradient still matches the loss.
+    #[test]
+    fn ray_gradient_matches_finite_differences_past_early_termination() {
+        let sharp = 400f32.ln() / 10.0; // inv_s = 400
+        check_ray_gradient(true, true, 0.0, Some(sharp));
+        check_ray_gradient(false, false, 0.0, Some(sharp));
     }
 
     /// The negative BCE is continuous at the knee, and its slope there is BCE's.
@@ -549,15 +600,25 @@ pub(super) mod tests {
         assert_eq!(negative_bce(0.3, 1.0), bce(0.3, 0.0));
     }
 
-    fn check_ray_gradient(view_dependent: bool, inside_mask: bool, offset: f32) {
+    /// `variance`: the field's sharpness; with one, the ray must also end early (the cut in
+    /// `render_samples`).
+    fn check_ray_gradient(view_dependent: bool, inside_mask: bool, offset: f32, variance: Option<f32>) {
         let (mut fields, mut w, mut job) = setup();
         fields.view_dependent = view_dependent;
+        if let Some(v) = variance {
+            fields.variance = v;
+        }
         job.inside_mask = inside_mask;
         job.origin.x += offset;
         let t: Vec<f32> = (0..40).map(|i| 1.8 + 1.4 * i as f32 / 40.0).collect();
         let mut grad = RayGrad::default();
         let base = loss(&fields, &mut w, &job, &t, Some(&mut grad));
         assert!(base.is_finite());
+        if variance.is_some() {
+            assert!(w.neus.len() < t.len() / 2, "composited {} of {} samples", w.neus.len(), t.len());
+        } else {
+            assert_eq!(w.neus.len(), t.len(), "a soft surface: every sample composited");
+        }
         // Trilinear interpolation has kinks at cell faces (the gradient jumps there): a sample crossing
         // one spoils the difference on that side, so each side is tried and one of them must agree.
         let h = 1e-4_f32;

@@ -126,6 +126,9 @@ pub struct StepStats {
     pub inv_s: f32,
     pub rays: usize,
     pub samples: usize,
+    /// Of those, the samples coloured and composited (the rest lie past early ray termination).
+    #[serde(default)]
+    pub composited: usize,
     pub occupied: f32,
     pub lr_factor: f32,
 }
@@ -358,21 +361,18 @@ impl Trainer {
         let anneal_steps =
             self.anneal_steps.map_or(self.config.anneal_fraction * self.config.steps as f32, |n| n as f32);
         let anneal = (self.step as f32 / anneal_steps.max(1.0)).min(1.0);
-        let chunk = jobs.len().div_ceil(self.workers.len());
         let (fields, occupancy) = (&self.fields, &self.occupancy);
         let ctx =
             StepContext { fields, occupancy, sampler: &sampler, anneal, scales: &scales, poses: pose_ctx.as_ref() };
-        self.workers.par_iter_mut().zip(jobs.par_chunks(chunk.max(1))).for_each(|(w, jobs)| {
+        // Worker i takes every n-th ray from the i-th: the match rays come last and rays cost from
+        // nothing (a miss) to a full march, so contiguous halves kept one core waiting for the other.
+        let workers = self.workers.len();
+        self.workers.par_iter_mut().enumerate().for_each(|(i, w)| {
             w.reset();
-            for job in jobs {
+            for job in jobs.iter().skip(i).step_by(workers) {
                 render_and_backprop(&ctx, job, w);
             }
         });
-        // Workers beyond the number of chunks did not run: clear them too.
-        let used = jobs.len().div_ceil(chunk.max(1));
-        for w in &mut self.workers[used..] {
-            w.reset();
-        }
         let stats = self.apply_gradients(inside, n);
         self.step += 1;
         stats
@@ -651,6 +651,7 @@ impl Trainer {
             master.match_px += w.match_px;
             master.match_rays += w.match_rays;
             master.samples += w.samples;
+            master.composited += w.composited;
             for (a, b) in master.pose_grad.iter_mut().zip(&w.pose_grad) {
                 for k in 0..6 {
                     a[k] += b[k];
@@ -709,6 +710,7 @@ impl Trainer {
             inv_s: self.fields.inv_s(),
             rays,
             samples: master.samples,
+            composited: master.composited,
             occupied: self.occupancy.fraction(),
             lr_factor: f,
         }
