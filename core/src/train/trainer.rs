@@ -364,8 +364,9 @@ impl Trainer {
         let (fields, occupancy) = (&self.fields, &self.occupancy);
         let ctx =
             StepContext { fields, occupancy, sampler: &sampler, anneal, scales: &scales, poses: pose_ctx.as_ref() };
-        // Worker i takes every n-th ray from the i-th: the match rays come last and rays cost from
-        // nothing (a miss) to a full march, so contiguous halves kept one core waiting for the other.
+        // Worker i takes every n-th ray from the i-th, so each gets its share of the match rays (they
+        // come last) and of the misses. (Against contiguous halves no change in wall time could be
+        // measured on the 2-core machine: its speed varies more than that from minute to minute.)
         let workers = self.workers.len();
         self.workers.par_iter_mut().enumerate().for_each(|(i, w)| {
             w.reset();
