@@ -68,10 +68,30 @@ pub fn annealed_cos(cos: f32, anneal: f32) -> (f32, f32) {
 /// same value).
 #[inline]
 pub fn section_alpha(sdf: f32, cos: f32, delta: f32, inv_s: f32, anneal: f32) -> f32 {
+    section(sdf, cos, delta, inv_s, anneal).alpha
+}
+
+/// One section's opacity and the values its backward pass needs (weight and transmittance are the
+/// caller's).
+#[inline]
+fn section(sdf: f32, cos: f32, delta: f32, inv_s: f32, anneal: f32) -> SampleState {
     let (c, _) = annealed_cos(cos, anneal);
-    let prev_cdf = sigmoid((sdf - c * delta * 0.5) * inv_s);
-    let next_cdf = sigmoid((sdf + c * delta * 0.5) * inv_s);
-    ((prev_cdf - next_cdf + EPS) / (prev_cdf + EPS)).clamp(0.0, 1.0)
+    let prev_sdf = sdf - c * delta * 0.5;
+    let next_sdf = sdf + c * delta * 0.5;
+    let prev_cdf = sigmoid(prev_sdf * inv_s);
+    let next_cdf = sigmoid(next_sdf * inv_s);
+    let raw = (prev_cdf - next_cdf + EPS) / (prev_cdf + EPS);
+    let alpha = raw.clamp(0.0, 1.0);
+    SampleState {
+        alpha,
+        transmittance: 0.0,
+        weight: 0.0,
+        prev_cdf,
+        next_cdf,
+        prev_sdf,
+        next_sdf,
+        clipped: raw != alpha,
+    }
 }
 
 /// Forward pass; `states` must have the length of `samples`.
@@ -79,24 +99,9 @@ pub fn composite(samples: &[Sample], inv_s: f32, anneal: f32, states: &mut [Samp
     let mut t = 1.0;
     let mut out = RayOutput::default();
     for (s, st) in samples.iter().zip(states.iter_mut()) {
-        let (c, _) = annealed_cos(s.cos, anneal);
-        let prev_sdf = s.sdf - c * s.delta * 0.5;
-        let next_sdf = s.sdf + c * s.delta * 0.5;
-        let prev_cdf = sigmoid(prev_sdf * inv_s);
-        let next_cdf = sigmoid(next_sdf * inv_s);
-        let raw = (prev_cdf - next_cdf + EPS) / (prev_cdf + EPS);
-        let alpha = raw.clamp(0.0, 1.0);
-        let weight = t * alpha;
-        *st = SampleState {
-            alpha,
-            transmittance: t,
-            weight,
-            prev_cdf,
-            next_cdf,
-            prev_sdf,
-            next_sdf,
-            clipped: raw != alpha,
-        };
+        let section = section(s.sdf, s.cos, s.delta, inv_s, anneal);
+        let (alpha, weight) = (section.alpha, t * section.alpha);
+        *st = SampleState { transmittance: t, weight, ..section };
         for k in 0..3 {
             out.rgb[k] += weight * s.rgb[k];
         }

@@ -363,9 +363,8 @@ pub(super) fn render_samples(
         let d_input = &w.mlp_row;
         let g = p.gradient;
         let norm = g.norm().max(1e-6);
-        let eik = norm - 1.0;
-        w.eikonal += f64::from(eik * eik);
-        let mut d_g = g * (scales.eikonal * 2.0 * eik / norm);
+        let (eikonal, mut d_g) = eikonal(&g, scales.eikonal);
+        w.eikonal += eikonal;
         d_g += job.dir * w.grads[i].cos;
         let n = g / norm;
         let mut d_n = Vector3::new(d_input[f], d_input[f + 1], d_input[f + 2]);
@@ -395,11 +394,8 @@ pub(super) fn render_samples(
     // Past the cut: the Eikonal term alone.
     for i in k..all {
         let p = &w.points[i];
-        let g = p.gradient;
-        let norm = g.norm().max(1e-6);
-        let eik = norm - 1.0;
-        w.eikonal += f64::from(eik * eik);
-        let d_g = g * (scales.eikonal * 2.0 * eik / norm);
+        let (eikonal, d_g) = eikonal(&p.gradient, scales.eikonal);
+        w.eikonal += eikonal;
         w.sdf_grad.add_value_and_gradient(&p.sdf_cell, 0, 0.0, &d_g);
         if let Some(rg) = ray_grad.as_deref_mut() {
             let d_x = fields.sdf.hessian(&p.sdf_cell, 0) * d_g;
@@ -408,6 +404,14 @@ pub(super) fn render_samples(
         }
     }
     matching.map(|_| other_pose)
+}
+
+/// The Eikonal term (|grad| - 1)^2 at one sample, and its gradient with respect to the SDF gradient
+/// scaled by `weight`.
+fn eikonal(g: &Vector3<f32>, weight: f32) -> (f64, Vector3<f32>) {
+    let norm = g.norm().max(1e-6);
+    let eik = norm - 1.0;
+    (f64::from(eik * eik), g * (weight * 2.0 * eik / norm))
 }
 
 /// Transmittance below which a ray's remaining samples are neither coloured nor composited (as
