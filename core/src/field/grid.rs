@@ -8,17 +8,51 @@
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-/// The eight corners of the cell containing a point, their trilinear weights and the weights'
-/// derivatives with respect to the point (already scaled from cell to world units).
+/// The eight corners of the cell containing a point and their trilinear weights. The weights'
+/// derivatives with respect to the point are computed when asked for ([`Cell::dweights`],
+/// [`Cell::ddweights`]) from the point's place in the cell: most cells (the colour features' in
+/// training) never need them, and a cell that carried them was three times the size, copied with
+/// every sample.
 #[derive(Debug, Clone, Copy)]
 pub struct Cell {
     /// Flat voxel indices (times `channels` gives the first channel's offset).
     pub corners: [u32; 8],
     pub weights: [f32; 8],
-    /// d weight / d x, per corner.
-    pub dweights: [[f32; 3]; 8],
-    /// d^2 weight / (dx_a dx_b) for (a, b) = (0,1), (0,2), (1,2); the diagonal is zero for trilinear.
-    pub ddweights: [[f32; 3]; 8],
+    /// The point's place in the cell along each axis, in [0, 1].
+    frac: [f32; 3],
+    /// Cell units per world unit.
+    scale: f32,
+}
+
+impl Cell {
+    /// Per axis, the weight factors (1 - f, f) of the cell's low and high corner.
+    #[inline]
+    fn factors(&self) -> [[f32; 2]; 3] {
+        self.frac.map(|f| [1.0 - f, f])
+    }
+
+    /// d weight / d x, per corner (world units).
+    #[inline]
+    pub fn dweights(&self) -> [[f32; 3]; 8] {
+        let [wx, wy, wz] = self.factors();
+        let s = [-self.scale, self.scale];
+        std::array::from_fn(|c| {
+            let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
+            [s[i] * wy[j] * wz[k], wx[i] * s[j] * wz[k], wx[i] * wy[j] * s[k]]
+        })
+    }
+
+    /// d^2 weight / (dx_a dx_b) per corner, for (a, b) = (0,1), (0,2), (1,2); the diagonal is zero
+    /// for trilinear.
+    #[inline]
+    pub fn ddweights(&self) -> [[f32; 3]; 8] {
+        let [wx, wy, wz] = self.factors();
+        let s = [-self.scale, self.scale];
+        std::array::from_fn(|c| {
+            let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
+            [s[i] * s[j] * wz[k], s[i] * wy[j] * s[k], wx[i] * s[j] * s[k]]
+        })
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -75,17 +109,13 @@ impl Grid {
             base[a] = i;
             f[a] = u - i as f32;
         }
-        let mut cell = Cell { corners: [0; 8], weights: [0.0; 8], dweights: [[0.0; 3]; 8], ddweights: [[0.0; 3]; 8] };
+        let mut cell = Cell { corners: [0; 8], weights: [0.0; 8], frac: f, scale };
+        let [wx, wy, wz] = cell.factors();
+        let first = base[0] + r * (base[1] + r * base[2]);
         for c in 0..8 {
-            let bit = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
-            let idx = (base[0] + bit[0]) + r * ((base[1] + bit[1]) + r * (base[2] + bit[2]));
-            cell.corners[c] = idx as u32;
-            // Per axis: weight (1 - f) or f, derivative -1 or +1 (per cell unit).
-            let w = [0, 1, 2].map(|a| if bit[a] == 1 { f[a] } else { 1.0 - f[a] });
-            let s = [0, 1, 2].map(|a| if bit[a] == 1 { scale } else { -scale });
-            cell.weights[c] = w[0] * w[1] * w[2];
-            cell.dweights[c] = [s[0] * w[1] * w[2], w[0] * s[1] * w[2], w[0] * w[1] * s[2]];
-            cell.ddweights[c] = [s[0] * s[1] * w[2], s[0] * w[1] * s[2], w[0] * s[1] * s[2]];
+            let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
+            cell.corners[c] = (first + i + r * (j + r * k)) as u32;
+            cell.weights[c] = wx[i] * wy[j] * wz[k];
         }
         cell
     }
@@ -103,20 +133,22 @@ impl Grid {
     /// Spatial gradient of channel `ch`.
     #[inline]
     pub fn gradient(&self, cell: &Cell, ch: usize) -> Vector3<f32> {
+        let dweights = cell.dweights();
         let mut g = Vector3::zeros();
         for c in 0..8 {
             let v = self.data[cell.corners[c] as usize * self.channels + ch];
-            g += Vector3::from(cell.dweights[c]) * v;
+            g += Vector3::from(dweights[c]) * v;
         }
         g
     }
 
     /// Hessian of channel `ch` (symmetric, zero diagonal within a cell).
     pub fn hessian(&self, cell: &Cell, ch: usize) -> Matrix3<f32> {
+        let ddweights = cell.ddweights();
         let mut h = [0f32; 3];
         for c in 0..8 {
             let v = self.data[cell.corners[c] as usize * self.channels + ch];
-            for (hk, d) in h.iter_mut().zip(cell.ddweights[c]) {
+            for (hk, d) in h.iter_mut().zip(ddweights[c]) {
                 *hk += d * v;
             }
         }
@@ -195,8 +227,9 @@ impl GridGrad {
     /// `d_grad` = dL/d(spatial gradient).
     #[inline]
     pub fn add_value_and_gradient(&mut self, cell: &Cell, ch: usize, d_value: f32, d_grad: &Vector3<f32>) {
+        let dweights = cell.dweights();
         for c in 0..8 {
-            let dw = cell.dweights[c];
+            let dw = dweights[c];
             let g = d_value * cell.weights[c] + d_grad.x * dw[0] + d_grad.y * dw[1] + d_grad.z * dw[2];
             let v = cell.corners[c];
             self.touch(v);
@@ -277,11 +310,12 @@ impl GridGrad {
 
 /// Spatial derivative of the interpolated features: d/dx sum_k w_k v_k(x) (for pose gradients).
 pub fn values_spatial_grad(grid: &Grid, cell: &Cell, d_values: &[f32]) -> Vector3<f32> {
+    let dweights = cell.dweights();
     let mut g = Vector3::zeros();
     for c in 0..8 {
         let base = cell.corners[c] as usize * grid.channels;
         let dot: f32 = grid.data[base..base + grid.channels].iter().zip(d_values).map(|(v, d)| v * d).sum();
-        g += Vector3::from(cell.dweights[c]) * dot;
+        g += Vector3::from(dweights[c]) * dot;
     }
     g
 }
