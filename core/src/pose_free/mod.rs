@@ -119,10 +119,6 @@ pub struct PoseFreeConfig {
     /// sugar box 12, 6, 4 and 2 degrees in the median), and once in the middle left the sugar box's
     /// drift where three solves take it out (AUC_ATE 6.76 -> 8.61).
     pub pose_graph_again: Vec<usize>,
-    /// Weight of the angular acceleration of every frame when the rotations are solved (0: none):
-    /// where few matches tie consecutive frames, the solve keeps the trajectory smooth rather than
-    /// keeping whatever steps progressive training left there.
-    pub pose_graph_smoothness: f64,
     /// EPnP inlier threshold, pixels.
     pub pnp_threshold_px: f64,
     /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
@@ -207,7 +203,6 @@ impl Default for PoseFreeConfig {
             refine_interpolate_unmatched: false,
             pose_graph: true,
             pose_graph_again: vec![REFINE_STEPS / 4, REFINE_STEPS / 2, 3 * REFINE_STEPS / 4],
-            pose_graph_smoothness: 0.0,
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
@@ -923,8 +918,7 @@ fn solve_pose_graph(
 ) -> (Vec<Option<Isometry3<f64>>>, pose_graph::GraphReport) {
     let threshold = config.register_threshold_px / focal;
     let measured = pose_graph::measure_relative_rotations(fields, pair_rays, poses, threshold, config.seed);
-    let graph = pose_graph::GraphConfig { smoothness_weight: config.pose_graph_smoothness, ..Default::default() };
-    pose_graph::average_rotations(poses, &measured, gauge, &graph)
+    pose_graph::average_rotations(poses, &measured, gauge, &pose_graph::GraphConfig::default())
 }
 
 /// Says what [`solve_pose_graph`] did, and `when`.

@@ -28,9 +28,6 @@ pub struct GraphConfig {
     pub chain_weight: f64,
     /// Weight of each measured relative rotation.
     pub measured_weight: f64,
-    /// Weight of each frame's angular acceleration (its step against the step before it: a hand
-    /// turns an object smoothly). 0: none.
-    pub smoothness_weight: f64,
     /// Huber scale of a residual, radians: beyond it a residual counts linearly (an outlier cannot
     /// pull a frame far).
     pub huber: f64,
@@ -44,7 +41,6 @@ impl Default for GraphConfig {
         Self {
             chain_weight: 1.0,
             measured_weight: 1.0,
-            smoothness_weight: 0.0,
             huber: 2f64.to_radians(),
             gate: 45f64.to_radians(),
             iterations: 30,
@@ -147,35 +143,23 @@ pub fn average_rotations(
     for _ in 0..config.iterations {
         let mut h = DMatrix::<f64>::zeros(dim, dim);
         let mut g = DVector::<f64>::zeros(dim);
-        let mut add = |res: &Vector3<f64>, jacobians: &[(usize, Matrix3<f64>)], w: f64| {
+        for &(to, from, q, w) in &edges {
+            let (res, j_to, j_from) = residual_and_jacobians(&r[to], &r[from], &q);
             let n = res.norm();
             let w = if n > config.huber { w * config.huber / n } else { w };
-            for (a, ja) in jacobians {
-                let Some(ia) = unknown(*a) else { continue };
+            for (a, ja) in [(to, &j_to), (from, &j_from)] {
+                let Some(ia) = unknown(a) else { continue };
                 let ga = ja.transpose() * res * w;
                 for k in 0..3 {
                     g[3 * ia + k] += ga[k];
                 }
-                for (b, jb) in jacobians {
-                    let Some(ib) = unknown(*b) else { continue };
+                for (b, jb) in [(to, &j_to), (from, &j_from)] {
+                    let Some(ib) = unknown(b) else { continue };
                     let block = ja.transpose() * jb * w;
                     for (x, y) in (0..3).flat_map(|x| (0..3).map(move |y| (x, y))) {
                         h[(3 * ia + x, 3 * ib + y)] += block[(x, y)];
                     }
                 }
-            }
-        };
-        for &(to, from, q, w) in &edges {
-            let (res, j_to, j_from) = residual_and_jacobians(&r[to], &r[from], &q);
-            add(&res, &[(to, j_to), (from, j_from)], w);
-        }
-        if config.smoothness_weight > 0.0 {
-            // (Over evenly spaced frames only: a frame without a pose leaves a longer step.)
-            for i in
-                (1..frames.len().saturating_sub(1)).filter(|&i| frames[i + 1] - frames[i] == frames[i] - frames[i - 1])
-            {
-                let (res, j) = acceleration_and_jacobians(&r[i - 1], &r[i], &r[i + 1]);
-                add(&res, &[(i - 1, j[0]), (i, j[1]), (i + 1, j[2])], config.smoothness_weight);
             }
         }
         // A touch of damping keeps frames that only the chain ties well-posed.
@@ -220,24 +204,6 @@ fn residual_and_jacobians(
     (res, jinv, -jinv * a)
 }
 
-/// The angular acceleration at `r_b` between its neighbours in time, log((R_c R_b^T)(R_b R_a^T)^T),
-/// and its Jacobians with respect to left increments of R_a, R_b and R_c.
-fn acceleration_and_jacobians(
-    r_a: &UnitQuaternion<f64>,
-    r_b: &UnitQuaternion<f64>,
-    r_c: &UnitQuaternion<f64>,
-) -> (Vector3<f64>, [Matrix3<f64>; 3]) {
-    let step = r_c * r_b.inverse();
-    let e = step * r_a * r_b.inverse();
-    let res = e.scaled_axis();
-    // With A = R_c R_b^T and E = A R_a R_b^T: exp(w_c) E; A exp(w_a) R_a R_b^T = exp(A w_a) E;
-    // exp(-A w_b) A R_a R_b^T exp(-w_b) = exp(-A w_b) exp(-E w_b) E.
-    let jinv = left_jacobian_inverse(&res);
-    let a = step.to_rotation_matrix().into_inner();
-    let em = e.to_rotation_matrix().into_inner();
-    (res, [jinv * a, -jinv * (a + em), jinv])
-}
-
 /// The inverse of SO(3)'s left Jacobian at `phi`.
 fn left_jacobian_inverse(phi: &Vector3<f64>) -> Matrix3<f64> {
     let theta = phi.norm();
@@ -273,28 +239,6 @@ mod tests {
             assert!((fd_to - j_to.column(k)).norm() < 1e-4, "to {k}: {fd_to} vs {}", j_to.column(k));
             assert!((fd_from - j_from.column(k)).norm() < 1e-4, "from {k}: {fd_from} vs {}", j_from.column(k));
         }
-    }
-
-    #[test]
-    fn the_acceleration_jacobians_match_finite_differences() {
-        let r = [rot(0.3, -0.5, 1.1), rot(-0.2, 0.4, 0.1), rot(0.5, -0.7, 1.0)];
-        let (res, j) = acceleration_and_jacobians(&r[0], &r[1], &r[2]);
-        let h = 1e-6;
-        for (which, jw) in j.iter().enumerate() {
-            for k in 0..3 {
-                let mut d = Vector3::zeros();
-                d[k] = h;
-                let mut bumped = r;
-                bumped[which] = UnitQuaternion::from_scaled_axis(d) * r[which];
-                let (plus, _) = acceleration_and_jacobians(&bumped[0], &bumped[1], &bumped[2]);
-                let fd = (plus - res) / h;
-                assert!((fd - jw.column(k)).norm() < 1e-4, "frame {which}, axis {k}: {fd} vs {}", jw.column(k));
-            }
-        }
-        // Constant velocity has none.
-        let step = rot(0.05, -0.02, 0.03);
-        let (zero, _) = acceleration_and_jacobians(&r[0], &(step * r[0]), &(step * step * r[0]));
-        assert!(zero.norm() < 1e-12, "{zero}");
     }
 
     /// A trajectory whose every step is 0.3 degrees too slow about the same axis: the loop
