@@ -25,33 +25,29 @@ pub struct Cell {
 }
 
 impl Cell {
-    /// Per axis, the weight factors (1 - f, f) of the cell's low and high corner.
+    /// `f(weight factors, their derivatives)` per corner: per axis the corner's factor of its
+    /// trilinear weight ((1 - f) or f) and that factor's derivative (-scale or +scale).
     #[inline]
-    fn factors(&self) -> [[f32; 2]; 3] {
-        self.frac.map(|f| [1.0 - f, f])
+    fn per_corner(&self, f: impl Fn([f32; 3], [f32; 3]) -> [f32; 3]) -> [[f32; 3]; 8] {
+        let [wx, wy, wz] = self.frac.map(|f| [1.0 - f, f]);
+        let s = [-self.scale, self.scale];
+        std::array::from_fn(|c| {
+            let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
+            f([wx[i], wy[j], wz[k]], [s[i], s[j], s[k]])
+        })
     }
 
     /// d weight / d x, per corner (world units).
     #[inline]
     pub fn dweights(&self) -> [[f32; 3]; 8] {
-        let [wx, wy, wz] = self.factors();
-        let s = [-self.scale, self.scale];
-        std::array::from_fn(|c| {
-            let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
-            [s[i] * wy[j] * wz[k], wx[i] * s[j] * wz[k], wx[i] * wy[j] * s[k]]
-        })
+        self.per_corner(|w, s| [s[0] * w[1] * w[2], w[0] * s[1] * w[2], w[0] * w[1] * s[2]])
     }
 
     /// d^2 weight / (dx_a dx_b) per corner, for (a, b) = (0,1), (0,2), (1,2); the diagonal is zero
     /// for trilinear.
     #[inline]
     pub fn ddweights(&self) -> [[f32; 3]; 8] {
-        let [wx, wy, wz] = self.factors();
-        let s = [-self.scale, self.scale];
-        std::array::from_fn(|c| {
-            let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
-            [s[i] * s[j] * wz[k], s[i] * wy[j] * s[k], wx[i] * s[j] * s[k]]
-        })
+        self.per_corner(|w, s| [s[0] * s[1] * w[2], s[0] * w[1] * s[2], w[0] * s[1] * s[2]])
     }
 }
 
@@ -110,7 +106,7 @@ impl Grid {
             f[a] = u - i as f32;
         }
         let mut cell = Cell { corners: [0; 8], weights: [0.0; 8], frac: f, scale };
-        let [wx, wy, wz] = cell.factors();
+        let [wx, wy, wz] = f.map(|f| [1.0 - f, f]);
         let first = base[0] + r * (base[1] + r * base[2]);
         for c in 0..8 {
             let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
