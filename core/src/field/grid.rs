@@ -25,11 +25,17 @@ pub struct Cell {
 }
 
 impl Cell {
+    /// Per axis, the weight factors (1 - f, f) of the cell's low and high corner.
+    #[inline]
+    fn factors(&self) -> [[f32; 2]; 3] {
+        self.frac.map(|f| [1.0 - f, f])
+    }
+
     /// `f(weight factors, their derivatives)` per corner: per axis the corner's factor of its
     /// trilinear weight ((1 - f) or f) and that factor's derivative (-scale or +scale).
     #[inline]
     fn per_corner(&self, f: impl Fn([f32; 3], [f32; 3]) -> [f32; 3]) -> [[f32; 3]; 8] {
-        let [wx, wy, wz] = self.frac.map(|f| [1.0 - f, f]);
+        let [wx, wy, wz] = self.factors();
         let s = [-self.scale, self.scale];
         std::array::from_fn(|c| {
             let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
@@ -106,7 +112,7 @@ impl Grid {
             f[a] = u - i as f32;
         }
         let mut cell = Cell { corners: [0; 8], weights: [0.0; 8], frac: f, scale };
-        let [wx, wy, wz] = f.map(|f| [1.0 - f, f]);
+        let [wx, wy, wz] = cell.factors();
         let first = base[0] + r * (base[1] + r * base[2]);
         for c in 0..8 {
             let (i, j, k) = (c & 1, (c >> 1) & 1, c >> 2);
