@@ -50,6 +50,9 @@ pub struct MethodArgs {
     /// Skip solving the rotations again from the matched pairs before the refinement.
     #[arg(long)]
     pub(crate) no_pose_graph: bool,
+    /// Keep every solve of the rotations, even where the silhouettes then agree worse with the masks.
+    #[arg(long)]
+    pub(crate) no_pose_graph_guard: bool,
 }
 
 impl MethodArgs {
@@ -65,6 +68,9 @@ impl MethodArgs {
         c.six_dof |= self.six_dof;
         c.loop_closures &= !self.no_loop_closures;
         c.pose_graph &= !self.no_pose_graph;
+        if self.no_pose_graph_guard {
+            c.pose_graph_guard = None;
+        }
         if let Some(g) = self.group_size {
             c.group_size = g.max(1);
         }

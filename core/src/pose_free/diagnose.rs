@@ -4,6 +4,7 @@
 
 use crate::camera::Camera;
 use nalgebra::{Isometry3, Point3};
+use rayon::prelude::*;
 
 /// Cell side in pixels: coarse enough that surface samples fill the silhouette without holes.
 const CELL: usize = 4;
@@ -45,6 +46,21 @@ pub fn silhouette_iou(points: &[Point3<f64>], pose: &Isometry3<f64>, camera: &Ca
     if union == 0 { 0.0 } else { inter as f64 / union as f64 }
 }
 
+/// The mean [`silhouette_iou`] of `points` over the frames with a pose (`masks` by frame).
+pub fn mean_silhouette_iou(
+    points: &[Point3<f64>],
+    poses: &[Option<Isometry3<f64>>],
+    camera: &Camera,
+    masks: &[&[bool]],
+) -> f64 {
+    let ious: Vec<f64> = poses
+        .par_iter()
+        .zip(masks)
+        .filter_map(|(pose, mask)| Some(silhouette_iou(points, pose.as_ref()?, camera, mask)))
+        .collect();
+    ious.iter().sum::<f64>() / ious.len().max(1) as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -75,5 +91,43 @@ mod tests {
         // 4 px cells quantise a 30 px disc: 0.84 for an exact pose.
         assert!(right > 0.8, "{right}");
         assert!(wrong < 0.2, "{wrong}");
+    }
+
+    #[test]
+    fn poses_the_masks_contradict_agree_worse_on_the_mean() {
+        let camera = Camera::pinhole(Intrinsics { width: 160, height: 120, fx: 150.0, fy: 150.0, cx: 79.5, cy: 59.5 });
+        // A flat bar 0.2 x 0.04 (x, y) at 0.5 m: 60 x 12 px, its long side along the image's x.
+        let points: Vec<Point3<f64>> = (0..4000)
+            .map(|i| Point3::new(((i % 100) as f64 / 99.0 - 0.5) * 0.2, ((i / 100) as f64 / 39.0 - 0.5) * 0.04, 0.0))
+            .collect();
+        let at = |deg: f64| {
+            Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 0.5),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), deg.to_radians()),
+            )
+        };
+        let truth = [0.0, 30.0, 60.0];
+        let masks: Vec<Vec<bool>> = truth
+            .iter()
+            .map(|&deg| {
+                let pose = at(deg);
+                (0..160 * 120)
+                    .map(|i| {
+                        let (x, y) = ((i % 160) as f64 - 79.5, (i / 160) as f64 - 59.5);
+                        let p = pose.inverse() * Point3::new(x * 0.5 / 150.0, y * 0.5 / 150.0, 0.5);
+                        p.x.abs() < 0.1 && p.y.abs() < 0.02
+                    })
+                    .collect()
+            })
+            .collect();
+        let masks: Vec<&[bool]> = masks.iter().map(|m| m.as_slice()).collect();
+        let mean = |degs: [f64; 3]| mean_silhouette_iou(&points, &degs.map(|d| Some(at(d))), &camera, &masks);
+        let right = mean(truth);
+        let drifted = mean([0.0, 25.0, 50.0]);
+        let pulled_off = mean([0.0, 60.0, 100.0]);
+        assert!(right > drifted && drifted > pulled_off + 0.1, "{right} {drifted} {pulled_off}");
+        // A frame without a pose does not count.
+        let partial = mean_silhouette_iou(&points, &[Some(at(0.0)), None, None], &camera, &masks);
+        assert!((partial - mean_silhouette_iou(&points, &[Some(at(0.0))], &camera, &masks[..1])).abs() < 1e-12);
     }
 }

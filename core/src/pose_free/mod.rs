@@ -11,6 +11,7 @@ pub mod to_real;
 
 use crate::field::fields::Fields;
 use crate::matching::{MatchSet, PairMatches};
+use crate::mesh::extract::{extract_surface, remove_floaters};
 use crate::mesh::{LengthUnit, TriMesh};
 use crate::pose_mlp::PoseMlpConfig;
 use crate::reconstruct::{FramesProgress, PhaseTime, Progress, ReconstructError, extract_coloured_mesh, warn_skipped};
@@ -119,6 +120,20 @@ pub struct PoseFreeConfig {
     /// sugar box 12, 6, 4 and 2 degrees in the median), and once in the middle left the sugar box's
     /// drift where three solves take it out (AUC_ATE 6.76 -> 8.61).
     pub pose_graph_again: Vec<usize>,
+    /// A solve of the rotations that uses fewer than `pose_graph_guard_loops` measurements across
+    /// loop closures is kept only if the trained surface's silhouettes under the solved poses agree
+    /// with the masks at most this much (mean IoU) worse than before (None: every solve kept).
+    /// Without loop closures a solve has no evidence beyond the adjacent pairs, whose biases add up
+    /// along the scan: on the seed-4 gelatin box (one loop-closure pair) the solves moved the frames
+    /// by 59 degrees in the median, cost 0.14-0.16 of the IoU and lost 31 frames (README). The
+    /// silhouettes cannot judge a solve that closes loops: the surface was fitted to the poses
+    /// before, so any large correction costs IoU: the seed-3 gelatin box's (8 loop-closure pairs, 39
+    /// degrees, 0.12-0.15 of the IoU) were right, and undoing them took its AUC_ATE from 8.32 to
+    /// 6.66. Kept or not as a whole: undone frame by frame, the frames left solved and those undone
+    /// tear apart where they meet.
+    pub pose_graph_guard: Option<f64>,
+    /// Measurements across loop closures from which a solve is kept without the guard above.
+    pub pose_graph_guard_loops: usize,
     /// EPnP inlier threshold, pixels.
     pub pnp_threshold_px: f64,
     /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
@@ -203,6 +218,8 @@ impl Default for PoseFreeConfig {
             refine_interpolate_unmatched: false,
             pose_graph: true,
             pose_graph_again: vec![REFINE_STEPS / 4, REFINE_STEPS / 2, 3 * REFINE_STEPS / 4],
+            pose_graph_guard: Some(0.04),
+            pose_graph_guard_loops: 6,
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
@@ -661,7 +678,7 @@ pub fn reconstruct_pose_free_resumable(
             None => {
                 if config.pose_graph {
                     let (solved, report) =
-                        solve_pose_graph(&final_trainer.fields, &pair_rays, &poses, config, focal, first);
+                        solve_pose_graph(&final_trainer, &data, &pair_rays, &poses, config, focal, first);
                     report_pose_graph(&report, "before the refinement", progress);
                     poses = solved;
                 }
@@ -740,7 +757,7 @@ pub fn reconstruct_pose_free_resumable(
                 let current = final_trainer.current_poses().unwrap_or_default();
                 let now: Vec<Option<Isometry3<f64>>> = (0..n).map(|f| poses[f].and(current.get(f).copied())).collect();
                 let when = format!("at refinement step {stop}");
-                let (solved, report) = solve_pose_graph(&final_trainer.fields, &pair_rays, &now, config, focal, first);
+                let (solved, report) = solve_pose_graph(&final_trainer, &data, &pair_rays, &now, config, focal, first);
                 report_pose_graph(&report, &when, progress);
                 let solved = between_neighbours(&solved, &unmatched);
                 let step = final_trainer.step;
@@ -907,27 +924,59 @@ fn pin(trainer: &mut Trainer, config: &PoseFreeConfig, group: &[usize]) {
 }
 
 /// The poses with their rotations made consistent with the matched pairs' (see `pose_graph`),
-/// frame `gauge` held.
+/// frame `gauge` held; with `config.pose_graph_guard` and few loop closures, unless the silhouettes
+/// then disagree more with the masks.
 fn solve_pose_graph(
-    fields: &Fields,
+    trainer: &Trainer,
+    data: &TrainData,
     pair_rays: &[PairRays],
     poses: &[Option<Isometry3<f64>>],
     config: &PoseFreeConfig,
     focal: f64,
     gauge: usize,
-) -> (Vec<Option<Isometry3<f64>>>, pose_graph::GraphReport) {
+) -> (Vec<Option<Isometry3<f64>>>, SolveReport) {
     let threshold = config.register_threshold_px / focal;
-    let measured = pose_graph::measure_relative_rotations(fields, pair_rays, poses, threshold, config.seed);
-    pose_graph::average_rotations(poses, &measured, gauge, &pose_graph::GraphConfig::default())
+    let measured = pose_graph::measure_relative_rotations(&trainer.fields, pair_rays, poses, threshold, config.seed);
+    let (solved, graph) = pose_graph::average_rotations(poses, &measured, gauge, &pose_graph::GraphConfig::default());
+    let tolerance = config.pose_graph_guard.filter(|_| graph.loops_used < config.pose_graph_guard_loops);
+    let Some(tolerance) = tolerance else { return (solved, SolveReport { graph, silhouettes: None }) };
+    let mesh = remove_floaters(&extract_surface(&trainer.fields.sdf), 0.05);
+    if mesh.triangles.is_empty() {
+        return (solved, SolveReport { graph, silhouettes: None });
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(2));
+    let points = mesh.sample_surface(GUARD_POINTS, &mut rng);
+    let masks: Vec<&[bool]> = data.frames.iter().map(|d| d.mask.as_slice()).collect();
+    let before = diagnose::mean_silhouette_iou(&points, poses, &data.camera, &masks);
+    let after = diagnose::mean_silhouette_iou(&points, &solved, &data.camera, &masks);
+    let kept = after >= before - tolerance;
+    let report = SolveReport { graph, silhouettes: Some((before, after, kept)) };
+    (if kept { solved } else { poses.to_vec() }, report)
+}
+
+/// Surface samples for the guard of [`solve_pose_graph`]: enough to fill a silhouette's cells.
+const GUARD_POINTS: usize = 4000;
+
+/// What [`solve_pose_graph`] did.
+struct SolveReport {
+    graph: pose_graph::GraphReport,
+    /// With the guard: the mean silhouette IoU before and after the solve, and whether it was kept.
+    silhouettes: Option<(f64, f64, bool)>,
 }
 
 /// Says what [`solve_pose_graph`] did, and `when`.
-fn report_pose_graph(report: &pose_graph::GraphReport, when: &str, progress: &mut dyn FnMut(Progress)) {
-    progress(Progress::Warning(format!(
+fn report_pose_graph(report: &SolveReport, when: &str, progress: &mut dyn FnMut(Progress)) {
+    let graph = &report.graph;
+    let mut line = format!(
         "rotations solved again {when} from {} measured relative rotations ({} across loops, {} ignored as too \
          far off): frames moved by {:.1} degrees at most, {:.1} in the median",
-        report.used, report.loops_used, report.ignored, report.max_change_deg, report.median_change_deg
-    )));
+        graph.used, graph.loops_used, graph.ignored, graph.max_change_deg, graph.median_change_deg
+    );
+    if let Some((before, after, kept)) = report.silhouettes {
+        let verdict = if kept { "kept" } else { "not kept: the silhouettes agree worse with the masks" };
+        line += &format!("; silhouette IoU {before:.3} before, {after:.3} solved: {verdict}");
+    }
+    progress(Progress::Warning(line));
 }
 
 /// Pins the frames that joined more than `window` frames before the newest of `added` (0: none).
