@@ -232,6 +232,128 @@ pub fn refine_pose(mut pose: Isometry3<f64>, c: &[Correspondence], iterations: u
     pose
 }
 
+/// A correspondence whose 3D point is known only along a ray, `origin + depth * dir` (object frame),
+/// and at an uncertain depth: a surface point marched from another view.
+#[derive(Debug, Clone, Copy)]
+pub struct RayCorrespondence {
+    pub origin: Point3<f64>,
+    /// Unit direction.
+    pub dir: Vector3<f64>,
+    /// The measured depth along the ray.
+    pub depth: f64,
+    pub image: Point2<f64>,
+}
+
+impl RayCorrespondence {
+    fn at(&self, depth: f64) -> Correspondence {
+        Correspondence { object: self.origin + self.dir * depth, image: self.image }
+    }
+}
+
+/// A ray correspondence's reprojection residual and its derivatives.
+#[derive(Debug, Clone, Copy)]
+pub struct RayResidual {
+    pub residual: [f64; 2],
+    /// With respect to a left perturbation of the pose (as [`residual_and_jacobian`]).
+    pub pose: [Vector6<f64>; 2],
+    /// With respect to the depth along the ray.
+    pub depth: [f64; 2],
+}
+
+/// The reprojection residual of `p` at `depth` along its ray and its derivatives. None behind the
+/// camera.
+pub fn ray_residual_and_jacobians(pose: &Isometry3<f64>, p: &RayCorrespondence, depth: f64) -> Option<RayResidual> {
+    let (residual, jac) = residual_and_jacobian(pose, &p.at(depth))?;
+    let q = pose * p.at(depth).object;
+    let iz = 1.0 / q.z;
+    let dq = pose.rotation * p.dir;
+    let du = iz * dq.x - q.x * iz * iz * dq.z;
+    let dv = iz * dq.y - q.y * iz * iz * dq.z;
+    Some(RayResidual { residual, pose: jac, depth: [du, dv] })
+}
+
+/// The pose and every point's depth fitted together (Levenberg-Marquardt), each depth held to its
+/// measured value by a Gaussian prior: image residuals of scale `image_sigma` (normalised image
+/// units), depths of scale `depth_sigma`. Returns the pose and the fitted depths.
+///
+/// Why not [`refine_pose`] on the measured points: where the points' depths are noisy, the least
+/// squares fit of a turn (the image motion that grows with depth) to them is attenuated, the
+/// errors-in-variables bias: a thin object seen near face-on, whose depths spread little more than
+/// their noise, is measured to turn 15-20 % too little. Letting each depth move along its ray costs
+/// only what the prior says it may, and the turn comes from the image motion across the rays.
+pub fn refine_pose_uncertain_depth(
+    mut pose: Isometry3<f64>,
+    c: &[RayCorrespondence],
+    image_sigma: f64,
+    depth_sigma: f64,
+    iterations: usize,
+) -> (Isometry3<f64>, Vec<f64>) {
+    let lambda = image_sigma / depth_sigma;
+    let mut depths: Vec<f64> = c.iter().map(|p| p.depth).collect();
+    let cost = |pose: &Isometry3<f64>, depths: &[f64]| -> f64 {
+        c.iter().zip(depths).map(|(p, &s)| reprojection_error2(pose, &p.at(s)) + (lambda * (s - p.depth)).powi(2)).sum()
+    };
+    let mut current = cost(&pose, &depths);
+    let mut mu = 1e-4;
+    for _ in 0..iterations {
+        // Normal equations with each depth eliminated (Schur complement): a depth enters only its
+        // own point's residuals and prior.
+        let mut h = SMatrix::<f64, 6, 6>::zeros();
+        let mut g = Vector6::<f64>::zeros();
+        let mut per_point = Vec::with_capacity(c.len());
+        for (p, &s) in c.iter().zip(&depths) {
+            let Some(RayResidual { residual: r, pose: jac, depth: js }) = ray_residual_and_jacobians(&pose, p, s)
+            else {
+                per_point.push(None);
+                continue;
+            };
+            let h_pp = jac[0] * jac[0].transpose() + jac[1] * jac[1].transpose();
+            let h_ps = jac[0] * js[0] + jac[1] * js[1];
+            let h_ss = js[0] * js[0] + js[1] * js[1] + lambda * lambda;
+            let g_p = jac[0] * r[0] + jac[1] * r[1];
+            let g_s = js[0] * r[0] + js[1] * r[1] + lambda * lambda * (s - p.depth);
+            per_point.push(Some((h_pp, h_ps, h_ss, g_p, g_s)));
+        }
+        let mut improved = false;
+        for _ in 0..8 {
+            h.fill(0.0);
+            g.fill(0.0);
+            for (h_pp, h_ps, h_ss, g_p, g_s) in per_point.iter().flatten() {
+                let h_ss = h_ss * (1.0 + mu);
+                h += h_pp - h_ps * h_ps.transpose() / h_ss;
+                g += g_p - h_ps * (g_s / h_ss);
+            }
+            let damped = h + SMatrix::<f64, 6, 6>::from_diagonal(&h.diagonal()) * mu;
+            let Some(step) = damped.cholesky().map(|ch| ch.solve(&-g)) else { break };
+            let delta = Isometry3::from_parts(
+                Translation3::from(Vector3::new(step[3], step[4], step[5])),
+                UnitQuaternion::from_scaled_axis(Vector3::new(step[0], step[1], step[2])),
+            );
+            let candidate = delta * pose;
+            let moved: Vec<f64> = per_point
+                .iter()
+                .zip(&depths)
+                .map(|(blocks, &s)| match blocks {
+                    Some((_, h_ps, h_ss, _, g_s)) => s - (g_s + h_ps.dot(&step)) / (h_ss * (1.0 + mu)),
+                    None => s,
+                })
+                .collect();
+            let after = cost(&candidate, &moved);
+            if after < current {
+                (pose, depths, current) = (candidate, moved, after);
+                mu = (mu * 0.3).max(1e-9);
+                improved = step.norm() > 1e-12;
+                break;
+            }
+            mu *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    (pose, depths)
+}
+
 #[derive(Debug, Clone, Copy)]
 pub struct PnpRansacConfig {
     /// Inlier threshold on the reprojection error, in normalised image units (pixels / focal).
@@ -385,5 +507,112 @@ mod tests {
             .map(|i| Correspondence { object: Point3::new(i as f64 * 0.01, 0.0, 0.0), image: Point2::new(0.0, 0.0) })
             .collect();
         assert!(epnp(&line).is_none());
+    }
+
+    /// A thin box (1.0 x 0.8 x 0.3) 3 units in front of the first camera, turned `turn` radians
+    /// about a near-vertical axis through its centre in the second: its surface points the first
+    /// camera sees, as rays from there (the box's frame is the first camera's) with their depths
+    /// measured with Gaussian noise, and where the second camera sees them (0.5 px noise at f = 614).
+    /// Returns them, the true second pose and the turn's axis.
+    fn noisy_depth_scene(
+        seed: u64,
+        turn: f64,
+        depth_noise: f64,
+    ) -> (Vec<RayCorrespondence>, Isometry3<f64>, Vector3<f64>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut gauss = move || -> f64 {
+            let (u, v): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
+            (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+        };
+        let tilt = UnitQuaternion::from_euler_angles(0.4 * gauss(), 0.4 * gauss(), 0.4 * gauss());
+        let centre = Vector3::new(0.0, 0.0, 3.0);
+        let axis = Vector3::new(0.2 * gauss(), 1.0, 0.2 * gauss()).normalize();
+        let rotation = UnitQuaternion::from_scaled_axis(axis * turn);
+        let truth = Isometry3::from_parts(Translation3::from(centre - rotation * centre), rotation);
+        let dims = [1.0, 0.8, 0.3];
+        let mut c = Vec::new();
+        for k in 0..3000 {
+            if c.len() == 150 {
+                break;
+            }
+            let face = k % 3;
+            let sign = if gauss() < 0.0 { -1.0 } else { 1.0 };
+            let mut local = Vector3::from_fn(|i, _| ((0.5 * gauss()).tanh()) * dims[i] / 2.0);
+            local[face] = sign * dims[face] / 2.0;
+            let normal = tilt * Vector3::from_fn(|i, _| if i == face { sign } else { 0.0 });
+            let x = tilt * local + centre;
+            if normal.dot(&x) >= 0.0 {
+                continue; // on a face the first camera does not see
+            }
+            let seen = truth * Point3::from(x);
+            let pixel = 0.5 / 614.0;
+            c.push(RayCorrespondence {
+                origin: Point3::origin(),
+                dir: x.normalize(),
+                depth: x.norm() + depth_noise * gauss(),
+                image: Point2::new(seen.x / seen.z + pixel * gauss(), seen.y / seen.z + pixel * gauss()),
+            });
+        }
+        (c, truth, axis)
+    }
+
+    #[test]
+    fn ray_jacobians_match_finite_differences() {
+        let (c, truth, _) = noisy_depth_scene(2, 0.2, 0.05);
+        let eps = 1e-6;
+        let perturb = |xi: Vector6<f64>| {
+            Isometry3::from_parts(
+                Translation3::from(Vector3::new(xi[3], xi[4], xi[5])),
+                UnitQuaternion::from_scaled_axis(Vector3::new(xi[0], xi[1], xi[2])),
+            ) * truth
+        };
+        for p in c.iter().take(10) {
+            let s = p.depth + 0.01;
+            let RayResidual { pose: jac, depth: js, .. } = ray_residual_and_jacobians(&truth, p, s).expect("in front");
+            let close = |fd: f64, analytic: f64| (fd - analytic).abs() < 1e-6 * (1.0 + fd.abs());
+            for k in 0..6 {
+                let mut xi = Vector6::zeros();
+                xi[k] = eps;
+                let rp = ray_residual_and_jacobians(&perturb(xi), p, s).expect("in front").residual;
+                let rm = ray_residual_and_jacobians(&perturb(-xi), p, s).expect("in front").residual;
+                for r in 0..2 {
+                    let fd = (rp[r] - rm[r]) / (2.0 * eps);
+                    assert!(close(fd, jac[r][k]), "d r{r} / d xi{k}: {fd} vs {}", jac[r][k]);
+                }
+            }
+            let rp = ray_residual_and_jacobians(&truth, p, s + eps).expect("in front").residual;
+            let rm = ray_residual_and_jacobians(&truth, p, s - eps).expect("in front").residual;
+            for r in 0..2 {
+                let fd = (rp[r] - rm[r]) / (2.0 * eps);
+                assert!(close(fd, js[r]), "d r{r} / d depth: {fd} vs {}", js[r]);
+            }
+        }
+    }
+
+    /// The errors-in-variables bias and its cure: on a thin box whose marched depths are noisy
+    /// (0.05 of its 1.0 length), the fit on the measured points turns too little; the fit with
+    /// uncertain depths does not, whether told the depths' noise or twice it (the safe side: told
+    /// too little, it keeps part of the bias), and is no less steady.
+    #[test]
+    fn uncertain_depths_take_out_the_attenuated_turn() {
+        let turn = 8f64.to_radians();
+        let (mut fixed, mut told, mut twice) = (Vec::new(), Vec::new(), Vec::new());
+        for seed in 0..24 {
+            let (c, _, axis) = noisy_depth_scene(seed, turn, 0.05);
+            let points: Vec<Correspondence> = c.iter().map(|p| p.at(p.depth)).collect();
+            let start = epnp(&points).expect("pose");
+            let ratio = |pose: &Isometry3<f64>| pose.rotation.scaled_axis().dot(&axis) / turn;
+            fixed.push(ratio(&refine_pose(start, &points, 20)));
+            let pixel = 0.5 / 614.0;
+            told.push(ratio(&refine_pose_uncertain_depth(start, &c, pixel, 0.05, 50).0));
+            twice.push(ratio(&refine_pose_uncertain_depth(start, &c, pixel, 0.1, 50).0));
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let spread = |v: &[f64]| (v.iter().map(|x| (x - mean(v)).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
+        assert!(mean(&fixed) < 0.85, "fixed depths: {:.3} of the turn", mean(&fixed));
+        for (what, v) in [("told the noise", &told), ("told twice the noise", &twice)] {
+            assert!((mean(v) - 1.0).abs() < 0.03, "{what}: {:.3} of the turn", mean(v));
+            assert!(spread(v) <= spread(&fixed) * 1.2, "{what}: spread {:.3} against {:.3}", spread(v), spread(&fixed));
+        }
     }
 }

@@ -130,10 +130,19 @@ pub struct PoseFreeConfig {
     /// before, so any large correction costs IoU: the seed-3 gelatin box's (8 loop-closure pairs, 39
     /// degrees, 0.12-0.15 of the IoU) were right, and undoing them took its AUC_ATE from 8.32 to
     /// 6.66. Kept or not as a whole: undone frame by frame, the frames left solved and those undone
-    /// tear apart where they meet.
+    /// tear apart where they meet. Off by default (None) since the relative rotations are measured
+    /// with uncertain depths (`pose_graph_depth_uncertainty`): the bias gone, the gelatin box's
+    /// solves were right though they cost 0.07-0.11 of the IoU, and undoing them kept it at AUC_ATE
+    /// 4.40 where keeping them gave 6.97 (README). `POSE_GRAPH_GUARD_IOU` is the tolerance it had.
     pub pose_graph_guard: Option<f64>,
     /// Measurements across loop closures from which a solve is kept without the guard above.
     pub pose_graph_guard_loops: usize,
+    /// The solves' relative rotations fitted with each marched surface point's depth uncertain by
+    /// this fraction of the object's size as the pair's matches see it (None: the points as
+    /// marched). On noisy depths a fixed-point fit turns too little, the more so the thinner the
+    /// object (the errors-in-variables bias of `pnp::refine_pose_uncertain_depth`): 15-19 % on
+    /// the seed-4 gelatin box, and a solve with no loop closures takes the bias on (README).
+    pub pose_graph_depth_uncertainty: Option<f64>,
     /// EPnP inlier threshold, pixels.
     pub pnp_threshold_px: f64,
     /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
@@ -218,8 +227,9 @@ impl Default for PoseFreeConfig {
             refine_interpolate_unmatched: false,
             pose_graph: true,
             pose_graph_again: vec![REFINE_STEPS / 4, REFINE_STEPS / 2, 3 * REFINE_STEPS / 4],
-            pose_graph_guard: Some(0.04),
+            pose_graph_guard: None,
             pose_graph_guard_loops: 6,
+            pose_graph_depth_uncertainty: Some(0.15),
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
@@ -907,7 +917,8 @@ fn register_group(
         let Some(mlp) = trainer.pose_mlp() else { break };
         let trained = |j: usize| (mlp.added[j] && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
         let seed = config.seed ^ f as u64;
-        let found = register::register_frame(&trainer.fields, pair_rays, f, &views[f], &trained, threshold, seed);
+        let fit = register::Fit::plain(threshold, seed);
+        let found = register::register_frame(&trainer.fields, pair_rays, f, &views[f], &trained, &fit);
         if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, typical))
             && let Some(m) = trainer.pose_mlp_mut()
         {
@@ -936,7 +947,11 @@ fn solve_pose_graph(
     gauge: usize,
 ) -> (Vec<Option<Isometry3<f64>>>, SolveReport) {
     let threshold = config.register_threshold_px / focal;
-    let measured = pose_graph::measure_relative_rotations(&trainer.fields, pair_rays, poses, threshold, config.seed);
+    let uncertain = config
+        .pose_graph_depth_uncertainty
+        .map(|depth_fraction| register::UncertainDepth { image_sigma: MATCH_SIGMA_PX / focal, depth_fraction });
+    let measured =
+        pose_graph::measure_relative_rotations(&trainer.fields, pair_rays, poses, threshold, uncertain, config.seed);
     let (solved, graph) = pose_graph::average_rotations(poses, &measured, gauge, &pose_graph::GraphConfig::default());
     let tolerance = config.pose_graph_guard.filter(|_| graph.loops_used < config.pose_graph_guard_loops);
     let Some(tolerance) = tolerance else { return (solved, SolveReport { graph, silhouettes: None }) };
@@ -953,6 +968,12 @@ fn solve_pose_graph(
     let report = SolveReport { graph, silhouettes: Some((before, after, kept)) };
     (if kept { solved } else { poses.to_vec() }, report)
 }
+
+/// The tolerance of the guard on the solves of the rotations when it is on (`pose_graph_guard`).
+pub const POSE_GRAPH_GUARD_IOU: f64 = 0.04;
+
+/// The matches' noise, pixels (the image side of the fit with uncertain depths).
+const MATCH_SIGMA_PX: f64 = 0.5;
 
 /// Surface samples for the guard of [`solve_pose_graph`]: enough to fill a silhouette's cells.
 const GUARD_POINTS: usize = 4000;

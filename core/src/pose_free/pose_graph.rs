@@ -7,7 +7,7 @@
 //! relative rotations and those measurements agree in the least-squares sense (robustly: a Huber
 //! loss), which spreads a loop's correction over the frames between its ends.
 
-use super::register::register_frame;
+use super::register::{Fit, UncertainDepth, register_frame};
 use crate::train::trainer::PairRays;
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, UnitQuaternion, Vector3};
 
@@ -50,12 +50,14 @@ impl Default for GraphConfig {
 
 /// Both directions' relative rotation of each pair in `pairs` whose frames have a pose (object ->
 /// raw camera, normalised object units), measured on the surface of `fields`; `threshold` is EPnP's
-/// inlier threshold on the normalised image plane.
+/// inlier threshold on the normalised image plane, `uncertain_depth` how far the marched surface
+/// points' depths are trusted (see `register::Fit`).
 pub fn measure_relative_rotations(
     fields: &crate::field::fields::Fields,
     pairs: &[PairRays],
     poses: &[Option<Isometry3<f64>>],
     threshold: f64,
+    uncertain_depth: Option<UncertainDepth>,
     seed: u64,
 ) -> Vec<RelativeRotation> {
     use rayon::prelude::*;
@@ -70,7 +72,8 @@ pub fn measure_relative_rotations(
             for (from, to, from_pose) in [(pair.a, pair.b, pa), (pair.b, pair.a, pb)] {
                 let known = |f: usize| (f == from).then_some((from_pose, Matrix3::identity()));
                 let s = seed ^ (k as u64) << 1 ^ (to as u64) << 20;
-                if let Some(r) = register_frame(fields, one, to, &Matrix3::identity(), &known, threshold, s) {
+                let fit = Fit { threshold, seed: s, uncertain_depth };
+                if let Some(r) = register_frame(fields, one, to, &Matrix3::identity(), &known, &fit) {
                     let rotation = r.pose.rotation * from_pose.rotation.inverse();
                     out.push(RelativeRotation { from, to, rotation, loop_closure: pair.loop_closure });
                 }

@@ -5,7 +5,9 @@
 //! jerk) starts near its true pose and the shape is not bent to absorb the miss.
 
 use crate::field::fields::Fields;
-use crate::pnp::{Correspondence, PnpRansacConfig, refine_pose, solve_pnp_ransac};
+use crate::pnp::{
+    Correspondence, PnpRansacConfig, RayCorrespondence, refine_pose, refine_pose_uncertain_depth, solve_pnp_ransac,
+};
 use crate::train::trainer::PairRays;
 use crate::virtual_camera::into_ray_camera;
 use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector3};
@@ -26,20 +28,47 @@ pub struct Registered {
     pub points: usize,
 }
 
+/// How [`register_frame`] fits a pose.
+#[derive(Debug, Clone, Copy)]
+pub struct Fit {
+    /// EPnP's inlier threshold on the normalised image plane.
+    pub threshold: f64,
+    pub seed: u64,
+    /// None: the pose refined on the marched surface points as they are. Some: with each point's
+    /// depth along its ray uncertain (`pnp::refine_pose_uncertain_depth`), which a pose measured
+    /// on a thin object needs (the turn is attenuated otherwise).
+    pub uncertain_depth: Option<UncertainDepth>,
+}
+
+/// The noise scales of a fit with uncertain depths.
+#[derive(Debug, Clone, Copy)]
+pub struct UncertainDepth {
+    /// The matches' noise on the normalised image plane.
+    pub image_sigma: f64,
+    /// The depths' noise, as a fraction of the inlier points' RMS distance from their centroid
+    /// (the object's size as the matches see it: the normalised units do not fix it).
+    pub depth_fraction: f64,
+}
+
+impl Fit {
+    pub fn plain(threshold: f64, seed: u64) -> Self {
+        Self { threshold, seed, uncertain_depth: None }
+    }
+}
+
 /// Frame `frame`'s pose in its ray camera (ray-direction map `view`) from the matches in `pairs`
-/// with frames for which `trained` gives (pose in its ray camera, its ray-direction map).
-/// `threshold` is the EPnP inlier threshold on the normalised image plane. None when too few
-/// matches reach the surface or agree, or when they put the object behind the camera.
+/// with frames for which `trained` gives (pose in its ray camera, its ray-direction map). None
+/// when too few matches reach the surface or agree, or when they put the object behind the camera.
 pub fn register_frame(
     fields: &Fields,
     pairs: &[PairRays],
     frame: usize,
     view: &Matrix3<f64>,
     trained: &dyn Fn(usize) -> Option<(Isometry3<f64>, Matrix3<f64>)>,
-    threshold: f64,
-    seed: u64,
+    fit: &Fit,
 ) -> Option<Registered> {
     let mut c = Vec::new();
+    let mut rays = Vec::new();
     for pair in pairs {
         let (other, new_is_a) = match (pair.a == frame, pair.b == frame) {
             (true, false) => (pair.b, true),
@@ -53,28 +82,43 @@ pub fn register_frame(
             let d_cam = other_view * dir_other.cast::<f64>();
             let origin = inverse.translation.vector;
             let dir = (inverse.rotation * d_cam).normalize();
-            if let Some(x) = first_surface(fields, &origin, &dir) {
-                c.push(Correspondence { object: x, image: Point2::new(norm_new[0], norm_new[1]) });
+            if let Some((x, depth)) = first_surface(fields, &origin, &dir) {
+                let image = Point2::new(norm_new[0], norm_new[1]);
+                c.push(Correspondence { object: x, image });
+                rays.push(RayCorrespondence { origin: Point3::from(origin), dir, depth, image });
             }
         }
     }
     if c.len() < MIN_INLIERS {
         return None;
     }
-    let config = PnpRansacConfig { threshold, iterations: 200, seed };
+    let config = PnpRansacConfig { threshold: fit.threshold, iterations: 200, seed: fit.seed };
     let (pose, inliers) = solve_pnp_ransac(&c, &config)?;
     if inliers.len() < MIN_INLIERS || (inliers.len() as f64) < MIN_INLIER_FRACTION * c.len() as f64 {
         return None;
     }
     let used: Vec<Correspondence> = inliers.iter().map(|&i| c[i]).collect();
-    let pose = into_ray_camera(&refine_pose(pose, &used, 10), view);
+    let pose = refine_pose(pose, &used, 10);
+    let pose = match fit.uncertain_depth {
+        None => pose,
+        Some(u) => {
+            let used: Vec<RayCorrespondence> = inliers.iter().map(|&i| rays[i]).collect();
+            let n = used.len() as f64;
+            let centroid = used.iter().map(|p| p.origin.coords + p.dir * p.depth).sum::<Vector3<f64>>() / n;
+            let rms = (used.iter().map(|p| (p.origin.coords + p.dir * p.depth - centroid).norm_squared()).sum::<f64>()
+                / n)
+                .sqrt();
+            refine_pose_uncertain_depth(pose, &used, u.image_sigma, u.depth_fraction * rms, 30).0
+        }
+    };
+    let pose = into_ray_camera(&pose, view);
     // Behind the camera is no pose to start from (and the anchor takes the log of the depth).
     (pose.translation.z > 0.0).then_some(Registered { pose, inliers: inliers.len(), points: c.len() })
 }
 
 /// Where the ray origin + s dir (s > 0, unit dir) first crosses the zero level of the SDF inside the
-/// unit sphere, by a fixed-step march and a linear interpolation of the crossing.
-fn first_surface(fields: &Fields, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<Point3<f64>> {
+/// unit sphere, and s there, by a fixed-step march and a linear interpolation of the crossing.
+fn first_surface(fields: &Fields, origin: &Vector3<f64>, dir: &Vector3<f64>) -> Option<(Point3<f64>, f64)> {
     // |o + s d| = 1: s = -b +- sqrt(b^2 - c).
     let b = origin.dot(dir);
     let disc = b * b - (origin.norm_squared() - 1.0);
@@ -99,7 +143,7 @@ fn first_surface(fields: &Fields, origin: &Vector3<f64>, dir: &Vector3<f64>) -> 
         let v1 = at(s1);
         if v1 <= 0.0 {
             let s = s0 + (s1 - s0) * v0 / (v0 - v1);
-            return Some(Point3::from(origin + dir * s));
+            return Some((Point3::from(origin + dir * s), s));
         }
         (s0, v0) = (s1, v1);
     }
@@ -156,18 +200,19 @@ mod tests {
         let trained_in_ray =
             Isometry3::from_parts(Translation3::from(q * trained.translation.vector), q * trained.rotation);
         let known = |f: usize| (f == 0).then_some((trained_in_ray, trained_view));
-        let got = register_frame(&fields, &pairs, 1, &Matrix3::identity(), &known, 1e-3, 1).expect("registered");
+        let got =
+            register_frame(&fields, &pairs, 1, &Matrix3::identity(), &known, &Fit::plain(1e-3, 1)).expect("registered");
         let angle = (got.pose.rotation.inverse() * truth.rotation).angle().to_degrees();
         let shift = (got.pose.translation.vector - truth.translation.vector).norm();
         assert!(angle < 0.5 && shift < 0.02, "{angle} deg, {shift}");
         assert!(got.inliers as f64 > 0.9 * got.points as f64);
         // Behind a ray-direction map the pose moves with it.
-        let behind = register_frame(&fields, &pairs, 1, &view, &known, 1e-3, 1).expect("registered");
+        let behind = register_frame(&fields, &pairs, 1, &view, &known, &Fit::plain(1e-3, 1)).expect("registered");
         let expected = into_ray_camera(&truth, &view);
         assert!((behind.pose.translation.vector - expected.translation.vector).norm() < 0.03);
         assert!((behind.pose.rotation.inverse() * expected.rotation).angle().to_degrees() < 0.5);
         // A frame with no matches, or matches to untrained frames only, is not registered.
-        assert!(register_frame(&fields, &pairs, 2, &view, &known, 1e-3, 1).is_none());
-        assert!(register_frame(&fields, &pairs, 1, &view, &|_| None, 1e-3, 1).is_none());
+        assert!(register_frame(&fields, &pairs, 2, &view, &known, &Fit::plain(1e-3, 1)).is_none());
+        assert!(register_frame(&fields, &pairs, 1, &view, &|_| None, &Fit::plain(1e-3, 1)).is_none());
     }
 }
