@@ -7,7 +7,7 @@ use fmov_core::matching::{MATCHES_FILE, MatchSet, match_scan_builtin};
 use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::cameras::CameraModel;
 use fmov_core::pose_free::{
-    POSE_FREE_CHECKPOINT, POSE_GRAPH_GUARD_IOU, PoseFreeConfig, PoseFreeResult, reconstruct_pose_free_resumable,
+    POSE_FREE_CHECKPOINT, POSE_GRAPH_DEPTH_UNCERTAINTY, PoseFreeConfig, PoseFreeResult, reconstruct_pose_free_resumable,
 };
 use fmov_core::reconstruct::Progress;
 use fmov_core::scan::Scan;
@@ -52,18 +52,13 @@ pub struct MethodArgs {
     /// Skip solving the rotations again from the matched pairs before the refinement.
     #[arg(long)]
     pub(crate) no_pose_graph: bool,
-    /// Keep every solve of the rotations, even where the silhouettes then agree worse with the masks
-    /// (the default since the relative rotations are measured with uncertain depths).
-    #[arg(long, conflicts_with = "pose_graph_guard")]
+    /// Keep every solve of the rotations, even where the silhouettes then agree worse with the masks.
+    #[arg(long)]
     pub(crate) no_pose_graph_guard: bool,
-    /// Undo a solve of the rotations with few loop closures when the silhouettes then agree worse
-    /// with the masks (mean IoU 0.04 worse).
+    /// Measure the solves' relative rotations with each marched surface point's depth uncertain
+    /// (takes out the turn a fixed-point fit loses on a thin object; see the README).
     #[arg(long)]
-    pub(crate) pose_graph_guard: bool,
-    /// Measure the solves' relative rotations on the marched surface points as they are, not with
-    /// their depths uncertain.
-    #[arg(long)]
-    pub(crate) fixed_depth_rotations: bool,
+    pub(crate) uncertain_depth_rotations: bool,
 }
 
 impl MethodArgs {
@@ -81,11 +76,9 @@ impl MethodArgs {
         c.pose_graph &= !self.no_pose_graph;
         if self.no_pose_graph_guard {
             c.pose_graph_guard = None;
-        } else if self.pose_graph_guard {
-            c.pose_graph_guard = Some(POSE_GRAPH_GUARD_IOU);
         }
-        if self.fixed_depth_rotations {
-            c.pose_graph_depth_uncertainty = None;
+        if self.uncertain_depth_rotations {
+            c.pose_graph_depth_uncertainty = Some(POSE_GRAPH_DEPTH_UNCERTAINTY);
         }
         if let Some(g) = self.group_size {
             c.group_size = g.max(1);

@@ -130,10 +130,7 @@ pub struct PoseFreeConfig {
     /// before, so any large correction costs IoU: the seed-3 gelatin box's (8 loop-closure pairs, 39
     /// degrees, 0.12-0.15 of the IoU) were right, and undoing them took its AUC_ATE from 8.32 to
     /// 6.66. Kept or not as a whole: undone frame by frame, the frames left solved and those undone
-    /// tear apart where they meet. Off by default (None) since the relative rotations are measured
-    /// with uncertain depths (`pose_graph_depth_uncertainty`): the bias gone, the gelatin box's
-    /// solves were right though they cost 0.07-0.11 of the IoU, and undoing them kept it at AUC_ATE
-    /// 4.40 where keeping them gave 6.97 (README). `POSE_GRAPH_GUARD_IOU` is the tolerance it had.
+    /// tear apart where they meet.
     pub pose_graph_guard: Option<f64>,
     /// Measurements across loop closures from which a solve is kept without the guard above.
     pub pose_graph_guard_loops: usize,
@@ -141,7 +138,9 @@ pub struct PoseFreeConfig {
     /// this fraction of the object's size as the pair's matches see it (None: the points as
     /// marched). On noisy depths a fixed-point fit turns too little, the more so the thinner the
     /// object (the errors-in-variables bias of `pnp::refine_pose_uncertain_depth`): 15-19 % on
-    /// the seed-4 gelatin box, and a solve with no loop closures takes the bias on (README).
+    /// the seed-4 gelatin box, and a solve with no loop closures takes the bias on. Off by
+    /// default: with 0.15 the gelatin box's turns came out right (and its AUC_ATE went from 4.40 to
+    /// 6.97 without the guard), but the seed-4 sugar box's gap-1 turns 27 % too large (README).
     pub pose_graph_depth_uncertainty: Option<f64>,
     /// EPnP inlier threshold, pixels.
     pub pnp_threshold_px: f64,
@@ -227,9 +226,9 @@ impl Default for PoseFreeConfig {
             refine_interpolate_unmatched: false,
             pose_graph: true,
             pose_graph_again: vec![REFINE_STEPS / 4, REFINE_STEPS / 2, 3 * REFINE_STEPS / 4],
-            pose_graph_guard: None,
+            pose_graph_guard: Some(0.04),
             pose_graph_guard_loops: 6,
-            pose_graph_depth_uncertainty: Some(0.15),
+            pose_graph_depth_uncertainty: None,
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             seed: 0,
@@ -969,8 +968,9 @@ fn solve_pose_graph(
     (if kept { solved } else { poses.to_vec() }, report)
 }
 
-/// The tolerance of the guard on the solves of the rotations when it is on (`pose_graph_guard`).
-pub const POSE_GRAPH_GUARD_IOU: f64 = 0.04;
+/// `pose_graph_depth_uncertainty` as `--uncertain-depth-rotations` sets it (not tuned: the one value
+/// tried, about the gelatin box's depth noise).
+pub const POSE_GRAPH_DEPTH_UNCERTAINTY: f64 = 0.15;
 
 /// The matches' noise, pixels (the image side of the fit with uncertain depths).
 const MATCH_SIGMA_PX: f64 = 0.5;
