@@ -7,7 +7,8 @@ use fmov_core::matching::{MATCHES_FILE, MatchSet, match_scan_builtin};
 use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::cameras::CameraModel;
 use fmov_core::pose_free::{
-    POSE_FREE_CHECKPOINT, POSE_GRAPH_DEPTH_UNCERTAINTY, PoseFreeConfig, PoseFreeResult, reconstruct_pose_free_resumable,
+    POSE_FREE_CHECKPOINT, POSE_GRAPH_DEPTH_UNCERTAINTY, POSE_GRAPH_GUARD_IOU, PoseFreeConfig, PoseFreeResult,
+    reconstruct_pose_free_resumable,
 };
 use fmov_core::reconstruct::Progress;
 use fmov_core::scan::Scan;
@@ -52,9 +53,14 @@ pub struct MethodArgs {
     /// Skip solving the rotations again from the matched pairs before the refinement.
     #[arg(long)]
     pub(crate) no_pose_graph: bool,
-    /// Keep every solve of the rotations, even where the silhouettes then agree worse with the masks.
-    #[arg(long)]
+    /// Keep every solve of the rotations, even where the silhouettes then agree worse with the masks
+    /// (the default since the guard cost the seed-4 sugar box 2.8 AUC_ATE; kept for scripts).
+    #[arg(long, conflicts_with = "pose_graph_guard")]
     pub(crate) no_pose_graph_guard: bool,
+    /// Undo a solve of the rotations with few loop closures when the silhouettes then agree worse
+    /// with the masks (mean IoU 0.04 worse).
+    #[arg(long)]
+    pub(crate) pose_graph_guard: bool,
     /// Measure the solves' relative rotations with each marched surface point's depth uncertain
     /// (takes out the turn a fixed-point fit loses on a thin object; see the README).
     #[arg(long)]
@@ -76,6 +82,8 @@ impl MethodArgs {
         c.pose_graph &= !self.no_pose_graph;
         if self.no_pose_graph_guard {
             c.pose_graph_guard = None;
+        } else if self.pose_graph_guard {
+            c.pose_graph_guard = Some(POSE_GRAPH_GUARD_IOU);
         }
         if self.uncertain_depth_rotations {
             c.pose_graph_depth_uncertainty = Some(POSE_GRAPH_DEPTH_UNCERTAINTY);

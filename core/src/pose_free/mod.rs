@@ -130,7 +130,9 @@ pub struct PoseFreeConfig {
     /// before, so any large correction costs IoU: the seed-3 gelatin box's (8 loop-closure pairs, 39
     /// degrees, 0.12-0.15 of the IoU) were right, and undoing them took its AUC_ATE from 8.32 to
     /// 6.66. Kept or not as a whole: undone frame by frame, the frames left solved and those undone
-    /// tear apart where they meet.
+    /// tear apart where they meet. Off by default: it undid the seed-4 sugar box's right solves (no
+    /// loop closures; AUC_ATE 7.07 -> 4.26) and took the mustard and the Blender scan further off
+    /// (0.50 -> 0.28, 0.32 -> 0.16); `POSE_GRAPH_GUARD_IOU` is the tolerance it had (README).
     pub pose_graph_guard: Option<f64>,
     /// Measurements across loop closures from which a solve is kept without the guard above.
     pub pose_graph_guard_loops: usize,
@@ -226,7 +228,7 @@ impl Default for PoseFreeConfig {
             refine_interpolate_unmatched: false,
             pose_graph: true,
             pose_graph_again: vec![REFINE_STEPS / 4, REFINE_STEPS / 2, 3 * REFINE_STEPS / 4],
-            pose_graph_guard: Some(0.04),
+            pose_graph_guard: None,
             pose_graph_guard_loops: 6,
             pose_graph_depth_uncertainty: None,
             pnp_threshold_px: 3.0,
@@ -967,6 +969,9 @@ fn solve_pose_graph(
     let report = SolveReport { graph, silhouettes: Some((before, after, kept)) };
     (if kept { solved } else { poses.to_vec() }, report)
 }
+
+/// `pose_graph_guard` as `--pose-graph-guard` sets it.
+pub const POSE_GRAPH_GUARD_IOU: f64 = 0.04;
 
 /// `pose_graph_depth_uncertainty` as `--uncertain-depth-rotations` sets it (not tuned: the one value
 /// tried, about the gelatin box's depth noise).
