@@ -263,8 +263,9 @@ pub struct RayResidual {
 /// The reprojection residual of `p` at `depth` along its ray and its derivatives. None behind the
 /// camera.
 pub fn ray_residual_and_jacobians(pose: &Isometry3<f64>, p: &RayCorrespondence, depth: f64) -> Option<RayResidual> {
-    let (residual, jac) = residual_and_jacobian(pose, &p.at(depth))?;
-    let q = pose * p.at(depth).object;
+    let point = p.at(depth);
+    let (residual, jac) = residual_and_jacobian(pose, &point)?;
+    let q = pose * point.object;
     let iz = 1.0 / q.z;
     let dq = pose.rotation * p.dir;
     let du = iz * dq.x - q.x * iz * iz * dq.z;
@@ -274,7 +275,7 @@ pub fn ray_residual_and_jacobians(pose: &Isometry3<f64>, p: &RayCorrespondence, 
 
 /// The pose and every point's depth fitted together (Levenberg-Marquardt), each depth held to its
 /// measured value by a Gaussian prior: image residuals of scale `image_sigma` (normalised image
-/// units), depths of scale `depth_sigma`. Returns the pose and the fitted depths.
+/// units), depths of scale `depth_sigma`.
 ///
 /// Why not [`refine_pose`] on the measured points: where the points' depths are noisy, the least
 /// squares fit of a turn (the image motion that grows with depth) to them is attenuated, the
@@ -287,7 +288,7 @@ pub fn refine_pose_uncertain_depth(
     image_sigma: f64,
     depth_sigma: f64,
     iterations: usize,
-) -> (Isometry3<f64>, Vec<f64>) {
+) -> Isometry3<f64> {
     let lambda = image_sigma / depth_sigma;
     let mut depths: Vec<f64> = c.iter().map(|p| p.depth).collect();
     let cost = |pose: &Isometry3<f64>, depths: &[f64]| -> f64 {
@@ -351,7 +352,7 @@ pub fn refine_pose_uncertain_depth(
             break;
         }
     }
-    (pose, depths)
+    pose
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -604,8 +605,8 @@ mod tests {
             let ratio = |pose: &Isometry3<f64>| pose.rotation.scaled_axis().dot(&axis) / turn;
             fixed.push(ratio(&refine_pose(start, &points, 20)));
             let pixel = 0.5 / 614.0;
-            told.push(ratio(&refine_pose_uncertain_depth(start, &c, pixel, 0.05, 50).0));
-            twice.push(ratio(&refine_pose_uncertain_depth(start, &c, pixel, 0.1, 50).0));
+            told.push(ratio(&refine_pose_uncertain_depth(start, &c, pixel, 0.05, 50)));
+            twice.push(ratio(&refine_pose_uncertain_depth(start, &c, pixel, 0.1, 50)));
         }
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
         let spread = |v: &[f64]| (v.iter().map(|x| (x - mean(v)).powi(2)).sum::<f64>() / v.len() as f64).sqrt();

@@ -102,13 +102,12 @@ pub fn register_frame(
     let pose = match fit.uncertain_depth {
         None => pose,
         Some(u) => {
-            let used: Vec<RayCorrespondence> = inliers.iter().map(|&i| rays[i]).collect();
+            // The object's size as these matches see it (the normalised units do not fix it).
             let n = used.len() as f64;
-            let centroid = used.iter().map(|p| p.origin.coords + p.dir * p.depth).sum::<Vector3<f64>>() / n;
-            let rms = (used.iter().map(|p| (p.origin.coords + p.dir * p.depth - centroid).norm_squared()).sum::<f64>()
-                / n)
-                .sqrt();
-            refine_pose_uncertain_depth(pose, &used, u.image_sigma, u.depth_fraction * rms, 30).0
+            let centroid = used.iter().map(|p| p.object.coords).sum::<Vector3<f64>>() / n;
+            let rms = (used.iter().map(|p| (p.object.coords - centroid).norm_squared()).sum::<f64>() / n).sqrt();
+            let rays: Vec<RayCorrespondence> = inliers.iter().map(|&i| rays[i]).collect();
+            refine_pose_uncertain_depth(pose, &rays, u.image_sigma, u.depth_fraction * rms, 30)
         }
     };
     let pose = into_ray_camera(&pose, view);
