@@ -68,6 +68,7 @@ pub fn register_frame(
     fit: &Fit,
 ) -> Option<Registered> {
     let mut c = Vec::new();
+    // The rays themselves only for the fit with uncertain depths.
     let mut rays = Vec::new();
     for pair in pairs {
         let (other, new_is_a) = match (pair.a == frame, pair.b == frame) {
@@ -85,7 +86,9 @@ pub fn register_frame(
             if let Some((x, depth)) = first_surface(fields, &origin, &dir) {
                 let image = Point2::new(norm_new[0], norm_new[1]);
                 c.push(Correspondence { object: x, image });
-                rays.push(RayCorrespondence { origin: Point3::from(origin), dir, depth, image });
+                if fit.uncertain_depth.is_some() {
+                    rays.push(RayCorrespondence { origin: Point3::from(origin), dir, depth, image });
+                }
             }
         }
     }
