@@ -37,9 +37,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         anyhow::bail!("--interval must be at least 1");
     }
     let scan = Scan::open(&args.scan)?;
-    let bar = ProgressBar::new(scan.len() as u64);
+    let bar = ProgressBar::new(0);
     bar.set_style(
-        ProgressStyle::with_template("matching {bar:30} frame {pos}/{len} [{elapsed} < {eta}]")
+        ProgressStyle::with_template("matching {bar:30} pair {pos}/{len} [{elapsed} < {eta}]")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let cancel = Arc::new(AtomicBool::new(false));
@@ -51,7 +51,16 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if args.no_loop_closures {
         config.loops = None;
     }
-    let set = match_scan(&scan, matcher.as_mut(), &config, &mut |done, _| bar.set_position(done as u64), &cancel)?;
+    let set = match_scan(
+        &scan,
+        matcher.as_mut(),
+        &config,
+        &mut |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+        &cancel,
+    )?;
     bar.finish_and_clear();
     let path = scan.root.join(MATCHES_FILE);
     set.write(&path)?;

@@ -125,7 +125,10 @@ fn measure(scan: &fmov_core::scan::Scan, interval: usize) -> Accuracy {
 
 /// [`measure`] with any matcher.
 fn measure_with(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, interval: usize) -> Accuracy {
-    let config = MatchConfig { interval, ..MatchConfig::default() };
+    let mut config = MatchConfig { interval, ..MatchConfig::default() };
+    if std::env::var_os("FMOV_MATCH_NO_GUIDED").is_some() {
+        config.guided = None;
+    }
     let set = match_scan(scan, matcher, &config, &mut |_, _| {}, &AtomicBool::new(false)).expect("matches");
 
     // Stored and read back as the training will read it.

@@ -48,29 +48,34 @@ pub fn consistent(matches: &[Match], config: &LocalConfig) -> Vec<usize> {
             );
             order.select_nth_unstable_by(k - 1, |x, y| x.0.total_cmp(&y.0));
             let near: Vec<usize> = order[..k].iter().map(|&(_, j)| j).collect();
-            let Some(first) = fit_affine(matches, &near, p) else { return true };
-            // Each neighbour's residual once, then the best `refit` of them.
-            let mut scored: Vec<(f64, usize)> = near.iter().map(|&j| (first.residual(&matches[j], p), j)).collect();
-            scored.sort_by(|x, y| x.0.total_cmp(&y.0));
-            let best: Vec<usize> = scored[..refit].iter().map(|&(_, j)| j).collect();
-            let Some(map) = fit_affine(matches, &best, p) else { return true };
+            let Some(map) = robust_affine(matches, &near, p, refit) else { return true };
             map.residual(&matches[i], p) <= config.max_residual_px
         })
         .collect()
 }
 
+/// The affine map of the `near` matches around `centre`, fitted once, then again on the `refit` of
+/// them that fitted best (so that one wrong neighbour does not pull it). None where they are collinear.
+pub(super) fn robust_affine(matches: &[Match], near: &[usize], centre: [f32; 2], refit: usize) -> Option<Affine> {
+    let first = fit_affine(matches, near, centre)?;
+    let mut scored: Vec<(f64, usize)> = near.iter().map(|&j| (first.residual(&matches[j], centre), j)).collect();
+    scored.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let best: Vec<usize> = scored[..refit.max(3).min(near.len())].iter().map(|&(_, j)| j).collect();
+    fit_affine(matches, &best, centre)
+}
+
 /// x_b = A (x_a - centre) + t, one row of (A | t) per output coordinate.
-struct Affine {
-    rows: [Vector3<f64>; 2],
+pub(super) struct Affine {
+    pub(super) rows: [Vector3<f64>; 2],
 }
 
 impl Affine {
-    fn apply(&self, a: [f32; 2], centre: [f32; 2]) -> [f64; 2] {
+    pub(super) fn apply(&self, a: [f32; 2], centre: [f32; 2]) -> [f64; 2] {
         let x = Vector3::new(f64::from(a[0] - centre[0]), f64::from(a[1] - centre[1]), 1.0);
         [self.rows[0].dot(&x), self.rows[1].dot(&x)]
     }
 
-    fn residual(&self, m: &Match, centre: [f32; 2]) -> f64 {
+    pub(super) fn residual(&self, m: &Match, centre: [f32; 2]) -> f64 {
         let q = self.apply(m.a, centre);
         (q[0] - f64::from(m.b[0])).hypot(q[1] - f64::from(m.b[1]))
     }

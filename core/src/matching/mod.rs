@@ -8,17 +8,20 @@
 
 pub mod builtin;
 pub mod epipolar;
+pub mod guided;
 pub mod local;
 pub mod loops;
 pub mod sift;
 pub mod tracks;
 
 use crate::scan::{Scan, ScanError};
-use epipolar::{RansacConfig, ransac_fundamental};
+use epipolar::{RansacConfig, fundamental_8point, ransac_fundamental};
+use guided::GuidedConfig;
 use local::LocalConfig;
 use nalgebra::Point2;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use thiserror::Error;
@@ -193,6 +196,9 @@ pub struct MatchConfig {
     pub min_inliers: usize,
     /// Loop closures between frames more than twice the interval apart (None: neighbouring pairs only).
     pub loops: Option<loops::LoopConfig>,
+    /// A pair that passed is given more matches by [`guided`] matching from the corners of its first
+    /// frame (None: the matcher's alone).
+    pub guided: Option<GuidedConfig>,
 }
 
 impl Default for MatchConfig {
@@ -203,6 +209,7 @@ impl Default for MatchConfig {
             local: Some(LocalConfig::default()),
             min_inliers: 20,
             loops: Some(loops::LoopConfig::default()),
+            guided: Some(GuidedConfig::default()),
         }
     }
 }
@@ -235,8 +242,8 @@ pub fn match_scan_builtin(
     match_scan(scan, &mut matcher, &config, progress, cancel)
 }
 
-/// Matches every pair of frames up to `config.interval` apart. `progress(done, total)` is called after
-/// each first frame's pairs; `cancel` is checked between them.
+/// Matches every pair of frames up to `config.interval` apart. `progress(done, total)` counts the pairs
+/// matched, called after each gap's; `cancel` is checked between them.
 pub fn match_scan(
     scan: &Scan,
     matcher: &mut dyn Matcher,
@@ -246,27 +253,66 @@ pub fn match_scan(
 ) -> Result<MatchSet, MatchError> {
     let frames = load_match_frames(scan)?;
     matcher.prepare(&frames)?;
+    let corners: Vec<Vec<[f32; 2]>> = match config.guided {
+        Some(_) => {
+            let corner_config = tracks::TrackConfig::default();
+            frames.par_iter().map(|f| tracks::frame_corners(f, &corner_config)).collect::<Result<_, _>>()?
+        }
+        None => Vec::new(),
+    };
+    let densify = |a: usize, b: usize, matches: Vec<Match>| match &config.guided {
+        Some(guided) => densified(&frames[a], &frames[b], &corners[a], matches, guided, config),
+        None => matches,
+    };
     let matcher: &dyn Matcher = matcher;
     let n = frames.len();
     let mut pairs = Vec::new();
-    for a in 0..n {
+    // Gap by gap, so that a pair can be reached through the pairs one frame shorter (guided matching).
+    let total: usize = (1..=config.interval).map(|g| n.saturating_sub(g)).sum();
+    let mut done = 0;
+    let mut by_pair: HashMap<(usize, usize), Vec<Match>> = HashMap::new();
+    for gap in 1..=config.interval.min(n.saturating_sub(1)) {
         if cancel.load(Ordering::Relaxed) {
             return Err(MatchError::Cancelled);
         }
-        let found: Result<Vec<PairMatches>, MatchError> = (a + 1..(a + 1 + config.interval).min(n))
+        let found: Result<Vec<PairMatches>, MatchError> = (0..n - gap)
             .into_par_iter()
-            .map(|b| {
-                let raw = matcher.match_pair(&frames[a], &frames[b])?;
-                let mut matches = verify(&frames[a], &frames[b], raw, config);
+            .map(|a| {
+                let b = a + gap;
+                if cancel.load(Ordering::Relaxed) {
+                    return Err(MatchError::Cancelled);
+                }
+                let mut raw = matcher.match_pair(&frames[a], &frames[b])?;
+                if let (Some(guided), true) = (&config.guided, gap > 1) {
+                    // Through the frame before b, and through the one after a (either may be
+                    // missing where a stretch has too little texture).
+                    let mut through = vec![b - 1];
+                    through.extend((gap > 2).then_some(a + 1));
+                    for c in through {
+                        if let (Some(ac), Some(cb)) = (by_pair.get(&(a, c)), by_pair.get(&(c, b))) {
+                            raw.extend(guided::chain(&frames[a], &frames[b], ac, cb, guided));
+                        }
+                    }
+                }
+                let mut matches = verify(&frames[a], &frames[b], distinct(raw), config);
                 if matches.len() < config.min_inliers {
                     matches.clear();
+                } else {
+                    matches = densify(a, b, matches);
                 }
                 Ok(PairMatches { a, b, matches, loop_closure: false })
             })
             .collect();
-        pairs.extend(found?.into_iter().filter(|p| !p.matches.is_empty()));
-        progress(a + 1, n);
+        for p in found? {
+            if !p.matches.is_empty() {
+                by_pair.insert((p.a, p.b), p.matches.clone());
+                pairs.push(p);
+            }
+        }
+        done += n - gap;
+        progress(done, total);
     }
+    pairs.sort_by_key(|p| (p.a, p.b));
     if let Some(loop_config) = &config.loops {
         let candidates = loops::candidates(&frames, matcher, config.interval, loop_config, cancel);
         if cancel.load(Ordering::Relaxed) {
@@ -277,6 +323,7 @@ pub fn match_scan(
             .map(|(a, b)| {
                 let raw = matcher.match_pair(&frames[a], &frames[b])?;
                 let matches = verify(&frames[a], &frames[b], raw, config);
+                let matches = if matches.len() >= loop_config.min_matches { densify(a, b, matches) } else { matches };
                 Ok(PairMatches { a, b, matches, loop_closure: true })
             })
             .collect();
@@ -307,4 +354,57 @@ fn verify(a: &MatchFrame, b: &MatchFrame, raw: Vec<Match>, config: &MatchConfig)
         Some(local) => local::consistent(&epipolar, local).into_iter().map(|i| epipolar[i]).collect(),
         None => epipolar,
     }
+}
+
+/// `verified` and the matches [`guided`] matching adds to them that agree with their neighbours
+/// (the verified ones are kept as they are).
+fn densified(
+    a: &MatchFrame,
+    b: &MatchFrame,
+    corners: &[[f32; 2]],
+    verified: Vec<Match>,
+    guided: &GuidedConfig,
+    config: &MatchConfig,
+) -> Vec<Match> {
+    let pa: Vec<Point2<f64>> = verified.iter().map(|m| Point2::new(f64::from(m.a[0]), f64::from(m.a[1]))).collect();
+    let pb: Vec<Point2<f64>> = verified.iter().map(|m| Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).collect();
+    let Some(f) = fundamental_8point(&pa, &pb) else { return verified };
+    let added = guided::densify(a, b, corners, &verified, &f, guided);
+    if added.is_empty() {
+        return verified;
+    }
+    let n = verified.len();
+    let mut all = verified;
+    all.extend(added);
+    let keep: Vec<usize> = match &config.local {
+        Some(local) => local::consistent(&all, local),
+        None => (0..all.len()).collect(),
+    };
+    let extra: Vec<Match> = keep.into_iter().filter(|&i| i >= n).map(|i| all[i]).collect();
+    all.truncate(n);
+    all.extend(extra);
+    all
+}
+
+/// The matches with no earlier one starting within a pixel of theirs: one point of the first frame
+/// is one match, however many routes found it.
+fn distinct(matches: Vec<Match>) -> Vec<Match> {
+    let mut seen: HashMap<(i64, i64), Vec<[f32; 2]>> = HashMap::new();
+    let cell = |p: [f32; 2]| (p[0].floor() as i64, p[1].floor() as i64);
+    matches
+        .into_iter()
+        .filter(|m| {
+            let (cx, cy) = cell(m.a);
+            let near = (cx - 1..=cx + 1).any(|x| {
+                (cy - 1..=cy + 1).any(|y| {
+                    seen.get(&(x, y))
+                        .is_some_and(|ps| ps.iter().any(|p| (p[0] - m.a[0]).abs() < 1.0 && (p[1] - m.a[1]).abs() < 1.0))
+                })
+            });
+            if !near {
+                seen.entry((cx, cy)).or_default().push(m.a);
+            }
+            !near
+        })
+        .collect()
 }

@@ -179,6 +179,11 @@ fn corners(frame: &MatchFrame, img: &Image<f32, 1>, config: &TrackConfig) -> Res
     Ok(out)
 }
 
+/// The corners tracks are seeded at in `frame` (guided matching starts from them too).
+pub fn frame_corners(frame: &MatchFrame, config: &TrackConfig) -> Result<Vec<[f32; 2]>, MatchError> {
+    corners(frame, &image(frame)?, config)
+}
+
 /// A track seeded in frame `start`: where it began and where it is now.
 struct Seeded {
     start: usize,
