@@ -27,6 +27,11 @@ pub struct Args {
     /// matches farther pairs that see the same side of the object again).
     #[arg(long)]
     no_loop_closures: bool,
+    /// Guided matching: each pair also gets matches that its verified ones predict (and pairs more
+    /// than a frame apart those carried through the frames between), each aligned and checked. More
+    /// matches, at large gaps above all; off by default, as pose-free training was tuned without it.
+    #[arg(long)]
+    guided: bool,
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
@@ -50,6 +55,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let mut config = MatchConfig { interval: args.interval, ..MatchConfig::default() };
     if args.no_loop_closures {
         config.loops = None;
+    }
+    if args.guided {
+        config.guided = Some(fmov_core::matching::guided::GuidedConfig::default());
     }
     let set = match_scan(
         &scan,

@@ -5,6 +5,7 @@ mod common;
 
 use common::{bundled_mesh, copy_tree, first_frames, synthetic_scan};
 use fmov_core::matching::builtin::BuiltinMatcher;
+use fmov_core::matching::guided::GuidedConfig;
 use fmov_core::matching::sift::SiftMatcher;
 use fmov_core::matching::tracks::{TrackConfig, track_matches};
 use fmov_core::matching::{MATCHES_FILE, Match, MatchConfig, MatchError, MatchFrame, MatchSet, Matcher, match_scan};
@@ -126,10 +127,17 @@ fn measure(scan: &fmov_core::scan::Scan, interval: usize) -> Accuracy {
 /// [`measure`] with any matcher.
 fn measure_with(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, interval: usize) -> Accuracy {
     let mut config = MatchConfig { interval, ..MatchConfig::default() };
-    if std::env::var_os("FMOV_MATCH_NO_GUIDED").is_some() {
-        config.guided = None;
+    // FMOV_MATCH_GUIDED=1: the benchmarks with guided matching.
+    if std::env::var_os("FMOV_MATCH_GUIDED").is_some() {
+        config.guided = Some(GuidedConfig::default());
     }
-    let set = match_scan(scan, matcher, &config, &mut |_, _| {}, &AtomicBool::new(false)).expect("matches");
+    measure_config(scan, matcher, &config)
+}
+
+/// [`measure`] with any matcher and checks.
+fn measure_config(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, config: &MatchConfig) -> Accuracy {
+    let interval = config.interval;
+    let set = match_scan(scan, matcher, config, &mut |_, _| {}, &AtomicBool::new(false)).expect("matches");
 
     // Stored and read back as the training will read it.
     set.write(&scan.root.join(MATCHES_FILE)).expect("write");
@@ -185,6 +193,16 @@ fn matches_are_many_and_land_where_the_ground_truth_puts_them() {
     assert!(fraction >= 0.95, "only {:.1} % of the matches are within 3 px of the truth", 100.0 * fraction);
     for gap in 1..=5 {
         assert!(accuracy.median(gap) >= 100, "gap {gap}: median {} matches per pair", accuracy.median(gap));
+    }
+    // Guided matching: more matches at every gap, as right.
+    let config = MatchConfig { interval: 5, guided: Some(GuidedConfig::default()), ..MatchConfig::default() };
+    let guided = measure_config(&scan, &mut BuiltinMatcher::new(5), &config);
+    println!("guided: {}", guided.report());
+    let fraction = guided.fraction();
+    assert!(fraction >= 0.95, "guided: only {:.1} % of the matches are within 3 px of the truth", 100.0 * fraction);
+    for gap in 1..=5 {
+        let (more, base) = (guided.median(gap), accuracy.median(gap));
+        assert!(more > base, "gap {gap}: guided matching gave {more} matches per pair, the matcher alone {base}");
     }
     // Loop closures come more than twice the interval apart: at interval 2, frames 5-19 apart (20-76
     // degrees), many of which still share a side; their matches must be as right as the rest.

@@ -33,6 +33,8 @@ pub struct GuidedConfig {
     pub max_sampson_px: f64,
     /// Rounds of growth.
     pub rounds: usize,
+    /// Pairs more than a frame apart also get the matches carried through a frame between ([`chain`]).
+    pub through: bool,
 }
 
 impl Default for GuidedConfig {
@@ -47,6 +49,7 @@ impl Default for GuidedConfig {
             min_zncc: 0.9,
             max_sampson_px: 0.75,
             rounds: 2,
+            through: true,
         }
     }
 }
@@ -281,9 +284,10 @@ fn zncc(u: &[f64], v: &[f64]) -> Option<f64> {
 mod tests {
     use super::*;
 
-    /// A smooth texture seen through an affine map x_b = M x_a + s (rotation, scale, shear), with
-    /// a box mask; grey levels also scaled and shifted (the light changes as the object turns).
-    fn frames(m: [[f64; 2]; 2], s: [f64; 2]) -> (MatchFrame, MatchFrame) {
+    /// A smooth texture seen through an affine map x = M u + s (u: the texture's coordinates), grey
+    /// levels scaled and shifted (the light changes as the object turns). The identity view has a box
+    /// mask; a moved one is masked everywhere (wherever the map takes the box).
+    fn view(index: usize, m: [[f64; 2]; 2], s: [f64; 2], gain: f64, bias: f64) -> MatchFrame {
         let (width, height) = (320, 240);
         let texture = |x: f64, y: f64| {
             let waves = [(0.31, 0.17, 0.0), (-0.13, 0.41, 1.0), (0.23, -0.29, 2.0), (0.07, 0.11, 0.5)];
@@ -291,36 +295,90 @@ mod tests {
         };
         let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
         let inv = [[m[1][1] / det, -m[0][1] / det], [-m[1][0] / det, m[0][0] / det]];
-        let make = |index: usize, to_texture: &dyn Fn(f64, f64) -> (f64, f64), gain: f64, bias: f64| {
-            let grey = (0..width * height)
-                .map(|i| {
-                    let (x, y) = to_texture((i % width) as f64, (i / width) as f64);
-                    (gain * (128.0 + 28.0 * texture(x, y)) + bias) as f32
-                })
-                .collect();
-            let mask =
-                (0..width * height).map(|i| (60..260).contains(&(i % width)) && (40..200).contains(&(i / width)));
-            MatchFrame { index, width, height, grey, mask: mask.collect() }
-        };
-        let a = make(0, &|x, y| (x, y), 1.0, 0.0);
-        let mut b = make(
-            1,
-            &|x, y| {
-                let (u, v) = (x - s[0], y - s[1]);
-                (inv[0][0] * u + inv[0][1] * v, inv[1][0] * u + inv[1][1] * v)
-            },
-            0.8,
-            20.0,
-        );
-        // The object moved: its mask in b is wherever the map takes it (here, the whole frame).
-        b.mask = vec![true; width * height];
-        (a, b)
+        let grey = (0..width * height)
+            .map(|i| {
+                let (u, v) = ((i % width) as f64 - s[0], (i / width) as f64 - s[1]);
+                let (x, y) = (inv[0][0] * u + inv[0][1] * v, inv[1][0] * u + inv[1][1] * v);
+                (gain * (128.0 + 28.0 * texture(x, y)) + bias) as f32
+            })
+            .collect();
+        let moved = index > 0;
+        let mask = (0..width * height)
+            .map(|i| moved || ((60..260).contains(&(i % width)) && (40..200).contains(&(i / width))))
+            .collect();
+        MatchFrame { index, width, height, grey, mask }
     }
 
-    /// The fundamental matrix of a pure affine motion seen as a translation of depth-free points:
-    /// any F works for the test if the threshold is loose, so use one every match satisfies.
+    const IDENTITY: [[f64; 2]; 2] = [[1.0, 0.0], [0.0, 1.0]];
+
+    fn frames(m: [[f64; 2]; 2], s: [f64; 2]) -> (MatchFrame, MatchFrame) {
+        (view(0, IDENTITY, [0.0; 2], 1.0, 0.0), view(1, m, s, 0.8, 20.0))
+    }
+
+    fn apply(m: [[f64; 2]; 2], s: [f64; 2], p: [f32; 2]) -> [f64; 2] {
+        let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+        [m[0][0] * x + m[0][1] * y + s[0], m[1][0] * x + m[1][1] * y + s[1]]
+    }
+
+    fn grid(n: (usize, usize), origin: [f32; 2], step: f32) -> Vec<[f32; 2]> {
+        (0..n.0)
+            .flat_map(|i| (0..n.1).map(move |j| [origin[0] + step * i as f32, origin[1] + step * j as f32]))
+            .collect()
+    }
+
+    /// With F = 0 every Sampson distance is infinite: the tests leave that check out (their frames
+    /// have no epipolar geometry) by an infinite threshold.
     fn any_f() -> Matrix3<f64> {
         Matrix3::zeros()
+    }
+
+    #[test]
+    fn matches_carried_through_a_frame_between_are_aligned_straight_to_the_last() {
+        // a -> c: a turn and a shift; c -> b: another turn, a shear and a shrink.
+        let (m1, s1) = ([[0.97, -0.24], [0.24, 0.97]], [20.0, -8.0]);
+        let (m2, s2) = ([[0.9, -0.3], [0.25, 0.95]], [45.0, -20.0]);
+        // Frame c's pixels are never read: chain works from the pairs' matches and frames a and b.
+        let b = {
+            // b = M2 (M1 u + s1) + s2
+            let m = [
+                [m2[0][0] * m1[0][0] + m2[0][1] * m1[1][0], m2[0][0] * m1[0][1] + m2[0][1] * m1[1][1]],
+                [m2[1][0] * m1[0][0] + m2[1][1] * m1[1][0], m2[1][0] * m1[0][1] + m2[1][1] * m1[1][1]],
+            ];
+            let s = apply(m2, s2, [s1[0] as f32, s1[1] as f32]);
+            (view(2, m, s, 0.8, 20.0), m, s)
+        };
+        let (b, m, s) = b;
+        let a = view(0, IDENTITY, [0.0; 2], 1.0, 0.0);
+        let exact = |m: [[f64; 2]; 2], s: [f64; 2], p: [f32; 2]| {
+            let q = apply(m, s, p);
+            Match { a: p, b: [q[0] as f32, q[1] as f32], confidence: 1.0 }
+        };
+        // (a, c) on one grid, (c, b) on another, off by up to a pixel: carried, each lands off the truth.
+        let ac: Vec<Match> = grid((12, 9), [100.0, 70.0], 9.0).into_iter().map(|p| exact(m1, s1, p)).collect();
+        let cb: Vec<Match> = grid((14, 12), [90.0, 60.0], 9.0)
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let mut t = exact(m2, s2, p);
+                t.b[0] += 0.9 * ((i % 3) as f32 - 1.0);
+                t
+            })
+            .collect();
+        let config = GuidedConfig::default();
+        let found = chain(&a, &b, &ac, &cb, &config);
+        assert!(found.len() > ac.len() * 3 / 4, "only {} of {} carried", found.len(), ac.len());
+        // Bilinear sampling of this fine texture biases a patch by up to a few tenths of a pixel;
+        // the carried errors (up to a pixel) are gone.
+        let errors: Vec<f64> = found
+            .iter()
+            .map(|f| {
+                let q = apply(m, s, f.a);
+                (f64::from(f.b[0]) - q[0]).hypot(f64::from(f.b[1]) - q[1])
+            })
+            .collect();
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        let worst = errors.iter().copied().fold(0.0, f64::max);
+        assert!(mean < 0.1 && worst < 0.4, "errors: mean {mean} px, worst {worst} px");
     }
 
     #[test]
@@ -329,10 +387,7 @@ mod tests {
         let m = [[scale * angle.cos(), -scale * angle.sin() + 0.05], [scale * angle.sin(), scale * angle.cos()]];
         let s = [30.0, -12.0];
         let (a, b) = frames(m, s);
-        let truth = |p: [f32; 2]| {
-            let (x, y) = (f64::from(p[0]), f64::from(p[1]));
-            [m[0][0] * x + m[0][1] * y + s[0], m[1][0] * x + m[1][1] * y + s[1]]
-        };
+        let truth = |p: [f32; 2]| apply(m, s, p);
         // A few verified matches on a coarse grid; corners on a fine one between them.
         let verified: Vec<Match> = (0..6)
             .flat_map(|i| (0..5).map(move |j| [110.0 + 18.0 * i as f32, 80.0 + 18.0 * j as f32]))

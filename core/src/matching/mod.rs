@@ -197,7 +197,9 @@ pub struct MatchConfig {
     /// Loop closures between frames more than twice the interval apart (None: neighbouring pairs only).
     pub loops: Option<loops::LoopConfig>,
     /// A pair that passed is given more matches by [`guided`] matching from the corners of its first
-    /// frame (None: the matcher's alone).
+    /// frame, and pairs more than a frame apart matches carried through the frames between (None: the
+    /// matcher's alone). Off by default: pose-free training and the solve of the rotations were tuned
+    /// on the sparser matches, and measured worse with these (README, "Matches").
     pub guided: Option<GuidedConfig>,
 }
 
@@ -209,7 +211,7 @@ impl Default for MatchConfig {
             local: Some(LocalConfig::default()),
             min_inliers: 20,
             loops: Some(loops::LoopConfig::default()),
-            guided: Some(GuidedConfig::default()),
+            guided: None,
         }
     }
 }
@@ -283,7 +285,7 @@ pub fn match_scan(
                     return Err(MatchError::Cancelled);
                 }
                 let mut raw = matcher.match_pair(&frames[a], &frames[b])?;
-                if let (Some(guided), true) = (&config.guided, gap > 1) {
+                if let Some(guided) = config.guided.as_ref().filter(|g| g.through && gap > 1) {
                     // Through the frame before b, and through the one after a (either may be
                     // missing where a stretch has too little texture).
                     let mut through = vec![b - 1];
@@ -294,7 +296,9 @@ pub fn match_scan(
                         }
                     }
                 }
-                let mut matches = verify(&frames[a], &frames[b], distinct(raw), config);
+                // Carried matches may repeat the matcher's (one point reached by several routes).
+                let raw = if config.guided.is_some() { distinct(raw) } else { raw };
+                let mut matches = verify(&frames[a], &frames[b], raw, config);
                 if matches.len() < config.min_inliers {
                     matches.clear();
                 } else {
