@@ -9,7 +9,7 @@
 //! where the matcher found them.
 
 use super::epipolar::sampson_distance;
-use super::local::robust_affine;
+use super::local::{Affine, robust_affine};
 use super::{Match, MatchFrame};
 use nalgebra::{Matrix3, Matrix4, Point2, Vector4};
 
@@ -81,25 +81,17 @@ pub fn densify(
         let mut found = Vec::new();
         let mut still_open = Vec::new();
         for &c in &open {
-            order.clear();
-            order.extend(seeds.iter().enumerate().map(|(j, m)| ((m.a[0] - c[0]).powi(2) + (m.a[1] - c[1]).powi(2), j)));
-            order.select_nth_unstable_by(k - 1, |x, y| x.0.total_cmp(&y.0));
-            if order[..k].iter().any(|&(d, _)| d > reach) {
+            // Too far from the matches so far: perhaps within reach of the next round's.
+            let Some(near) = nearest(&seeds, c, k, reach, &mut order) else {
                 still_open.push(c);
                 continue;
-            }
-            let near: Vec<usize> = order[..k].iter().map(|&(_, j)| j).collect();
+            };
             let Some(map) = robust_affine(&seeds, &near, c, refit) else { continue };
-            let linear = [[map.rows[0].x, map.rows[0].y], [map.rows[1].x, map.rows[1].y]];
-            let predicted = [map.rows[0].z, map.rows[1].z];
-            let Some((q, zncc)) = align(a, b, c, linear, predicted, config) else { continue };
-            let inside = [(0.0, 0.0), (2.0, 0.0), (-2.0, 0.0), (0.0, 2.0), (0.0, -2.0)]
-                .iter()
-                .all(|(dx, dy)| b.in_mask(q[0] as f32 + dx, q[1] as f32 + dy));
-            let pa = Point2::new(f64::from(c[0]), f64::from(c[1]));
-            if inside && sampson_distance(f, &pa, &Point2::new(q[0], q[1])) <= config.max_sampson_px {
-                let confidence = ((zncc - config.min_zncc) / (1.0 - config.min_zncc)).clamp(0.0, 1.0) as f32;
-                found.push(Match { a: c, b: [q[0] as f32, q[1] as f32], confidence });
+            let Some(m) = aligned(a, b, c, &map, config) else { continue };
+            let (pa, pb) =
+                (Point2::new(f64::from(c[0]), f64::from(c[1])), Point2::new(f64::from(m.b[0]), f64::from(m.b[1])));
+            if sampson_distance(f, &pa, &pb) <= config.max_sampson_px {
+                found.push(m);
             }
         }
         if found.is_empty() {
@@ -123,20 +115,11 @@ pub fn chain(a: &MatchFrame, b: &MatchFrame, ac: &[Match], cb: &[Match], config:
         return Vec::new();
     }
     let mut order: Vec<(f32, usize)> = Vec::new();
-    let mut nearest = |set: &[Match], p: [f32; 2], from_a: bool| -> Option<Vec<usize>> {
-        order.clear();
-        order.extend(set.iter().enumerate().map(|(j, m)| {
-            let q = if from_a { m.a } else { m.b };
-            ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2), j)
-        }));
-        order.select_nth_unstable_by(k - 1, |x, y| x.0.total_cmp(&y.0));
-        order[..k].iter().all(|&(d, _)| d <= reach).then(|| order[..k].iter().map(|&(_, j)| j).collect())
-    };
     // Carried on by (c, b): a's point and where it should be in b.
     let carried: Vec<Match> = ac
         .iter()
         .filter_map(|m| {
-            let near = nearest(cb, m.b, true)?;
+            let near = nearest(cb, m.b, k, reach, &mut order)?;
             let q = robust_affine(cb, &near, m.b, refit)?.apply(m.b, m.b);
             Some(Match { a: m.a, b: [q[0] as f32, q[1] as f32], confidence: m.confidence })
         })
@@ -147,17 +130,32 @@ pub fn chain(a: &MatchFrame, b: &MatchFrame, ac: &[Match], cb: &[Match], config:
     carried
         .iter()
         .filter_map(|m| {
-            let near = nearest(&carried, m.a, true)?;
-            let map = robust_affine(&carried, &near, m.a, refit)?;
-            let linear = [[map.rows[0].x, map.rows[0].y], [map.rows[1].x, map.rows[1].y]];
-            let (q, zncc) = align(a, b, m.a, linear, [map.rows[0].z, map.rows[1].z], config)?;
-            let inside = [(0.0, 0.0), (2.0, 0.0), (-2.0, 0.0), (0.0, 2.0), (0.0, -2.0)]
-                .iter()
-                .all(|(dx, dy)| b.in_mask(q[0] as f32 + dx, q[1] as f32 + dy));
-            let confidence = ((zncc - config.min_zncc) / (1.0 - config.min_zncc)).clamp(0.0, 1.0) as f32;
-            inside.then_some(Match { a: m.a, b: [q[0] as f32, q[1] as f32], confidence })
+            let near = nearest(&carried, m.a, k, reach, &mut order)?;
+            aligned(a, b, m.a, &robust_affine(&carried, &near, m.a, refit)?, config)
         })
         .collect()
+}
+
+/// Indices of the `k` matches of `set` whose first-frame points lie nearest to `p`; None unless all
+/// of them lie within sqrt(`reach`). `order` is scratch space.
+fn nearest(set: &[Match], p: [f32; 2], k: usize, reach: f32, order: &mut Vec<(f32, usize)>) -> Option<Vec<usize>> {
+    if set.len() < k {
+        return None;
+    }
+    order.clear();
+    order.extend(set.iter().enumerate().map(|(j, m)| ((m.a[0] - p[0]).powi(2) + (m.a[1] - p[1]).powi(2), j)));
+    order.select_nth_unstable_by(k - 1, |x, y| x.0.total_cmp(&y.0));
+    order[..k].iter().all(|&(d, _)| d <= reach).then(|| order[..k].iter().map(|&(_, j)| j).collect())
+}
+
+/// The match of a's point `c` that `map` (of its neighbours, centred on `c`) predicts, once aligned
+/// ([`align`]) and well inside b's mask; its confidence is the ZNCC's margin over the threshold.
+fn aligned(a: &MatchFrame, b: &MatchFrame, c: [f32; 2], map: &Affine, config: &GuidedConfig) -> Option<Match> {
+    let linear = [[map.rows[0].x, map.rows[0].y], [map.rows[1].x, map.rows[1].y]];
+    let (q, zncc) = align(a, b, c, linear, [map.rows[0].z, map.rows[1].z], config)?;
+    let q = [q[0] as f32, q[1] as f32];
+    let confidence = ((zncc - config.min_zncc) / (1.0 - config.min_zncc)).clamp(0.0, 1.0) as f32;
+    b.well_inside(q[0], q[1]).then_some(Match { a: c, b: q, confidence })
 }
 
 /// Bilinear value of frame b at (x, y) and its gradient (the interpolant's, piecewise linear); None

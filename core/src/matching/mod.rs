@@ -77,6 +77,14 @@ impl MatchFrame {
             && self.mask[yi as usize * self.width + xi as usize]
     }
 
+    /// Whether (x, y) and the points 2 px to each side of it are all in the mask: a match that close to
+    /// the silhouette or to a finger is likely to be on the wrong side of it.
+    pub fn well_inside(&self, x: f32, y: f32) -> bool {
+        [(0.0, 0.0), (2.0, 0.0), (-2.0, 0.0), (0.0, 2.0), (0.0, -2.0)]
+            .iter()
+            .all(|(dx, dy)| self.in_mask(x + dx, y + dy))
+    }
+
     /// The mask's bounding box (x0, y0, x1, y1), inclusive; None for an empty mask.
     pub fn mask_box(&self) -> Option<(usize, usize, usize, usize)> {
         crate::masks::distance::bounding_box(&self.mask, self.width)
@@ -307,9 +315,12 @@ pub fn match_scan(
                 Ok(PairMatches { a, b, matches, loop_closure: false })
             })
             .collect();
+        let carried = config.guided.as_ref().is_some_and(|g| g.through);
         for p in found? {
             if !p.matches.is_empty() {
-                by_pair.insert((p.a, p.b), p.matches.clone());
+                if carried {
+                    by_pair.insert((p.a, p.b), p.matches.clone());
+                }
                 pairs.push(p);
             }
         }

@@ -254,10 +254,7 @@ pub fn track_matches(
             }
             for i in 0..s.current.len() {
                 let q = s.current[i];
-                s.alive[i] = s.alive[i]
-                    && [(0.0, 0.0), (2.0, 0.0), (-2.0, 0.0), (0.0, 2.0), (0.0, -2.0)]
-                        .iter()
-                        .all(|(dx, dy)| next.in_mask(q[0] + dx, q[1] + dy));
+                s.alive[i] = s.alive[i] && next.well_inside(q[0], q[1]);
             }
             let matches: Vec<Match> = (0..s.current.len())
                 .filter(|&i| s.alive[i])
