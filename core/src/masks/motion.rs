@@ -70,9 +70,29 @@ impl Similarity {
     }
 }
 
-fn grey(img: &RgbImage) -> Result<Image<f32, 1>, MaskError> {
-    let data: Vec<f32> = img.pixels().map(|p| crate::matching::luma(p.0) / 255.0).collect();
-    Image::new(ImageSize { width: img.width() as usize, height: img.height() as usize }, data)
+/// Pixels added on every side of the images LK tracks in (their edges repeated: what LK's clamped
+/// border reads there anyway), for pyramid levels up to `max_level`. LK samples a 21 px window at
+/// every level, and a window that crosses the image's edge takes a per-pixel slow path: at the
+/// coarsest level (1/8) of a tracker window a few hundred pixels wide that was nearly every point,
+/// and most of LK's time (on the seed-1 can, 109 -> 82 ms a frame in all). 10 px (the half window)
+/// and a margin of 2 at the coarsest level keep every point of the unpadded image off that path.
+fn lk_pad(max_level: usize) -> usize {
+    12 << max_level
+}
+
+/// Grey levels in 0..1, `pad` pixels of repeated edge added on every side.
+fn grey(img: &RgbImage, pad: usize) -> Result<Image<f32, 1>, MaskError> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let (pw, ph) = (w + 2 * pad, h + 2 * pad);
+    let row: Vec<f32> = img.pixels().map(|p| crate::matching::luma(p.0) / 255.0).collect();
+    let mut data = Vec::with_capacity(pw * ph);
+    for y in 0..ph {
+        let line = &row[y.saturating_sub(pad).min(h.saturating_sub(1)) * w..][..w];
+        data.extend(std::iter::repeat_n(line[0], pad));
+        data.extend_from_slice(line);
+        data.extend(std::iter::repeat_n(line[w - 1], pad));
+    }
+    Image::new(ImageSize { width: pw, height: ph }, data)
         .map_err(|e| MaskError::Frame { frame: 0, reason: e.to_string() })
 }
 
@@ -124,13 +144,16 @@ pub fn motions(from: &RgbImage, mask: &Mask, to: &RgbImage) -> Result<Motions, M
     if object.len() < 6 {
         return Ok(still(inner, outer));
     }
-    let (a, b) = (grey(from)?, grey(to)?);
     let params = PyrLKParams::default();
+    let pad = lk_pad(params.max_level);
+    let (a, b) = (grey(from, pad)?, grey(to, pad)?);
     let err = |e: kornia_imgproc::optical_flow_pyr_lk::PyrLKError| MaskError::Frame { frame: 0, reason: e.to_string() };
     // The backward check reuses the forward pass's pyramids; only its gradients are new.
     let forward = build_lk_precomputed(&a, &b, params.max_level).map_err(err)?;
     let backward = reversed(&forward).map_err(|e| MaskError::Frame { frame: 0, reason: e.to_string() })?;
     let points: Vec<[f32; 2]> = object.iter().chain(&background).copied().collect();
+    let pad = pad as f32;
+    let padded: Vec<[f32; 2]> = points.iter().map(|p| [p[0] + pad, p[1] + pad]).collect();
     // Forward and back, each half of the points on its own thread (LK's cost is per point).
     let there_and_back = |points: &[[f32; 2]]| -> Result<Vec<Option<[f32; 2]>>, MaskError> {
         let ahead = calc_optical_flow_pyr_lk_with_precomputed(&forward, points, None, &params).map_err(err)?;
@@ -139,11 +162,12 @@ pub fn motions(from: &RgbImage, mask: &Mask, to: &RgbImage) -> Result<Motions, M
             .map(|i| {
                 let (p, r) = (points[i], back.next_pts[i]);
                 let ok = ahead.status[i] == 1 && back.status[i] == 1 && (p[0] - r[0]).hypot(p[1] - r[1]) < 1.0;
-                ok.then_some(ahead.next_pts[i])
+                let q = ahead.next_pts[i];
+                ok.then_some([q[0] - pad, q[1] - pad])
             })
             .collect())
     };
-    let (first, second) = points.split_at(points.len() / 2);
+    let (first, second) = padded.split_at(padded.len() / 2);
     let (first, second) = rayon::join(|| there_and_back(first), || there_and_back(second));
     let next: Vec<Option<[f32; 2]>> = first?.into_iter().chain(second?).collect();
     let tracked = |range: std::ops::Range<usize>| -> Vec<([f32; 2], [f32; 2])> {
@@ -401,6 +425,33 @@ mod tests {
             height: 120,
             data: (0..200 * 120).map(|i| (x0..x0 + 30).contains(&(i % 200)) && (40..70).contains(&(i / 200))).collect(),
         }
+    }
+
+    #[test]
+    fn the_padding_repeats_the_edges() {
+        let img = RgbImage::from_fn(3, 2, |x, y| image::Rgb([(40 * x + 100 * y) as u8; 3]));
+        let g = grey(&img, 2).expect("grey");
+        assert_eq!((g.cols(), g.rows()), (7, 6));
+        let at = |x: usize, y: usize| g.as_slice()[y * 7 + x] * 255.0;
+        for (x, y, v) in [(0, 0, 0.0), (2, 2, 0.0), (4, 2, 80.0), (6, 5, 180.0), (3, 5, 140.0), (6, 1, 80.0)] {
+            assert!((at(x, y) - v).abs() < 1e-3, "({x}, {y}): {} against {v}", at(x, y));
+        }
+    }
+
+    #[test]
+    fn motions_are_tracked_up_to_the_images_edges() {
+        // A smooth texture moved by (3, -2) everywhere; the mask in a corner, so that the object's
+        // points and the background's both reach the image's edges.
+        let texture = |x: f32, y: f32| 128.0 + 60.0 * (0.31 * x + 0.1 * y).sin() + 50.0 * (0.27 * y - 0.13 * x).cos();
+        let frame = |dx: f32, dy: f32| {
+            RgbImage::from_fn(140, 100, |x, y| image::Rgb([texture(x as f32 - dx, y as f32 - dy) as u8; 3]))
+        };
+        let (w, h) = (140, 100);
+        let mask = Mask { width: w, height: h, data: (0..w * h).map(|i| i % w < 50 && i / w < 45).collect() };
+        let m = motions(&frame(0.0, 0.0), &mask, &frame(3.0, -2.0)).expect("motions");
+        let near = |s: &Similarity| (s.tx - 3.0).abs() < 0.3 && (s.ty + 2.0).abs() < 0.3 && (s.a - 1.0).abs() < 0.01;
+        assert!(near(&m.object), "object {:?}", m.object);
+        assert!(m.background.is_some_and(|b| near(&b)), "background {:?}", m.background);
     }
 
     #[test]

@@ -9,7 +9,7 @@
 //! where the matcher found them.
 
 use super::epipolar::sampson_distance;
-use super::local::{Affine, robust_affine};
+use super::local::{Affine, LocalConfig, robust_affine};
 use super::{Match, MatchFrame};
 use nalgebra::{Matrix3, Matrix4, Point2, Vector4};
 
@@ -35,6 +35,25 @@ pub struct GuidedConfig {
     pub rounds: usize,
     /// Pairs more than a frame apart also get the matches carried through a frame between ([`chain`]).
     pub through: bool,
+}
+
+/// How a point's neighbours are chosen and fitted, as [`GuidedConfig`] sets it.
+#[derive(Debug, Clone, Copy)]
+struct Neighbourhood {
+    /// Matches an affine map is fitted to (at least 3).
+    k: usize,
+    /// Of them, the best-fitting ones it is fitted again to (as the neighbour check does).
+    refit: usize,
+    /// Squared distance in pixels within which all `k` must lie.
+    reach: f32,
+}
+
+impl GuidedConfig {
+    fn neighbourhood(&self) -> Neighbourhood {
+        let k = self.neighbours.max(3);
+        let refit = ((k as f64 * LocalConfig::default().keep_fraction).ceil() as usize).clamp(3, k);
+        Neighbourhood { k, refit, reach: self.max_neighbour_px * self.max_neighbour_px }
+    }
 }
 
 impl Default for GuidedConfig {
@@ -64,9 +83,7 @@ pub fn densify(
     f: &Matrix3<f64>,
     config: &GuidedConfig,
 ) -> Vec<Match> {
-    let k = config.neighbours.max(3);
-    let refit = (k as f64 * 0.7).ceil() as usize;
-    let reach = config.max_neighbour_px * config.max_neighbour_px;
+    let hood = config.neighbourhood();
     let mut seeds: Vec<Match> = verified.to_vec();
     let mut open: Vec<[f32; 2]> = corners
         .iter()
@@ -75,18 +92,18 @@ pub fn densify(
         .collect();
     let mut order: Vec<(f32, usize)> = Vec::new();
     for _ in 0..config.rounds {
-        if seeds.len() < k {
+        if seeds.len() < hood.k {
             break;
         }
         let mut found = Vec::new();
         let mut still_open = Vec::new();
         for &c in &open {
             // Too far from the matches so far: perhaps within reach of the next round's.
-            let Some(near) = nearest(&seeds, c, k, reach, &mut order) else {
+            let Some(near) = nearest(&seeds, c, &hood, &mut order) else {
                 still_open.push(c);
                 continue;
             };
-            let Some(map) = robust_affine(&seeds, &near, c, refit) else { continue };
+            let Some(map) = robust_affine(&seeds, &near, c, hood.refit) else { continue };
             let Some(m) = aligned(a, b, c, &map, config) else { continue };
             let (pa, pb) =
                 (Point2::new(f64::from(c[0]), f64::from(c[1])), Point2::new(f64::from(m.b[0]), f64::from(m.b[1])));
@@ -108,37 +125,30 @@ pub fn densify(
 /// a to b (warped by the map of its nearest carried neighbours), so that the steps' errors do not add
 /// up. For pairs too far apart for the matcher alone; they still face the epipolar check.
 pub fn chain(a: &MatchFrame, b: &MatchFrame, ac: &[Match], cb: &[Match], config: &GuidedConfig) -> Vec<Match> {
-    let k = config.neighbours.max(3);
-    let refit = (k as f64 * 0.7).ceil() as usize;
-    let reach = config.max_neighbour_px * config.max_neighbour_px;
-    if ac.len() < k || cb.len() < k {
-        return Vec::new();
-    }
+    let hood = config.neighbourhood();
     let mut order: Vec<(f32, usize)> = Vec::new();
     // Carried on by (c, b): a's point and where it should be in b.
     let carried: Vec<Match> = ac
         .iter()
         .filter_map(|m| {
-            let near = nearest(cb, m.b, k, reach, &mut order)?;
-            let q = robust_affine(cb, &near, m.b, refit)?.apply(m.b, m.b);
+            let near = nearest(cb, m.b, &hood, &mut order)?;
+            let q = robust_affine(cb, &near, m.b, hood.refit)?.apply(m.b, m.b);
             Some(Match { a: m.a, b: [q[0] as f32, q[1] as f32], confidence: m.confidence })
         })
         .collect();
-    if carried.len() < k {
-        return Vec::new();
-    }
     carried
         .iter()
         .filter_map(|m| {
-            let near = nearest(&carried, m.a, k, reach, &mut order)?;
-            aligned(a, b, m.a, &robust_affine(&carried, &near, m.a, refit)?, config)
+            let near = nearest(&carried, m.a, &hood, &mut order)?;
+            aligned(a, b, m.a, &robust_affine(&carried, &near, m.a, hood.refit)?, config)
         })
         .collect()
 }
 
-/// Indices of the `k` matches of `set` whose first-frame points lie nearest to `p`; None unless all
-/// of them lie within sqrt(`reach`). `order` is scratch space.
-fn nearest(set: &[Match], p: [f32; 2], k: usize, reach: f32, order: &mut Vec<(f32, usize)>) -> Option<Vec<usize>> {
+/// Indices of the `hood.k` matches of `set` whose first-frame points lie nearest to `p`; None unless
+/// all of them lie within its reach. `order` is scratch space.
+fn nearest(set: &[Match], p: [f32; 2], hood: &Neighbourhood, order: &mut Vec<(f32, usize)>) -> Option<Vec<usize>> {
+    let (k, reach) = (hood.k, hood.reach);
     if set.len() < k {
         return None;
     }
