@@ -137,7 +137,16 @@ fn measure_with(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, interva
 /// [`measure`] with any matcher and checks.
 fn measure_config(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, config: &MatchConfig) -> Accuracy {
     let interval = config.interval;
-    let set = match_scan(scan, matcher, config, &mut |_, _| {}, &AtomicBool::new(false)).expect("matches");
+    let mut reports = Vec::new();
+    let set =
+        match_scan(scan, matcher, config, &mut |done, total| reports.push((done, total)), &AtomicBool::new(false))
+            .expect("matches");
+    // Progress comes every few pairs, not once per gap, and ends at the total.
+    let total: usize = (1..=interval).map(|g| scan.len().saturating_sub(g)).sum();
+    let chunk = 4 * rayon::current_num_threads();
+    let expected: usize = (1..=interval).map(|g| scan.len().saturating_sub(g).div_ceil(chunk)).sum();
+    assert_eq!(reports.len(), expected, "{reports:?}");
+    assert!(reports.windows(2).all(|w| w[0].0 < w[1].0) && reports.last() == Some(&(total, total)), "{reports:?}");
 
     // Stored and read back as the training will read it.
     set.write(&scan.root.join(MATCHES_FILE)).expect("write");

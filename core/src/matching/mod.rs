@@ -253,7 +253,7 @@ pub fn match_scan_builtin(
 }
 
 /// Matches every pair of frames up to `config.interval` apart. `progress(done, total)` counts the pairs
-/// matched, called after each gap's; `cancel` is checked between them.
+/// matched, called every few pairs; `cancel` is checked as often.
 pub fn match_scan(
     scan: &Scan,
     matcher: &mut dyn Matcher,
@@ -281,42 +281,26 @@ pub fn match_scan(
     let total: usize = (1..=config.interval).map(|g| n.saturating_sub(g)).sum();
     let mut done = 0;
     let mut by_pair: HashMap<(usize, usize), Vec<Match>> = HashMap::new();
+    // A few pairs per worker at a time, so that progress is reported often (and a cancel is seen
+    // soon) without leaving a worker idle.
+    let chunk = 4 * rayon::current_num_threads().max(1);
+    let carried = config.guided.as_ref().is_some_and(|g| g.through);
     for gap in 1..=config.interval.min(n.saturating_sub(1)) {
-        if cancel.load(Ordering::Relaxed) {
-            return Err(MatchError::Cancelled);
+        let starts: Vec<usize> = (0..n - gap).collect();
+        let mut found: Vec<PairMatches> = Vec::with_capacity(starts.len());
+        for part in starts.chunks(chunk) {
+            if cancel.load(Ordering::Relaxed) {
+                return Err(MatchError::Cancelled);
+            }
+            let matched: Result<Vec<PairMatches>, MatchError> = part
+                .par_iter()
+                .map(|&a| one_pair(&frames, matcher, (a, a + gap), &by_pair, config, &densify))
+                .collect();
+            found.extend(matched?);
+            done += part.len();
+            progress(done, total);
         }
-        let found: Result<Vec<PairMatches>, MatchError> = (0..n - gap)
-            .into_par_iter()
-            .map(|a| {
-                let b = a + gap;
-                if cancel.load(Ordering::Relaxed) {
-                    return Err(MatchError::Cancelled);
-                }
-                let mut raw = matcher.match_pair(&frames[a], &frames[b])?;
-                if let Some(guided) = config.guided.as_ref().filter(|g| g.through && gap > 1) {
-                    // Through the frame before b, and through the one after a (either may be
-                    // missing where a stretch has too little texture).
-                    let mut through = vec![b - 1];
-                    through.extend((gap > 2).then_some(a + 1));
-                    for c in through {
-                        if let (Some(ac), Some(cb)) = (by_pair.get(&(a, c)), by_pair.get(&(c, b))) {
-                            raw.extend(guided::chain(&frames[a], &frames[b], ac, cb, guided));
-                        }
-                    }
-                }
-                // Carried matches may repeat the matcher's (one point reached by several routes).
-                let raw = if config.guided.is_some() { distinct(raw) } else { raw };
-                let mut matches = verify(&frames[a], &frames[b], raw, config);
-                if matches.len() < config.min_inliers {
-                    matches.clear();
-                } else {
-                    matches = densify(a, b, matches);
-                }
-                Ok(PairMatches { a, b, matches, loop_closure: false })
-            })
-            .collect();
-        let carried = config.guided.as_ref().is_some_and(|g| g.through);
-        for p in found? {
+        for p in found {
             if !p.matches.is_empty() {
                 if carried {
                     by_pair.insert((p.a, p.b), p.matches.clone());
@@ -324,8 +308,6 @@ pub fn match_scan(
                 pairs.push(p);
             }
         }
-        done += n - gap;
-        progress(done, total);
     }
     pairs.sort_by_key(|p| (p.a, p.b));
     if let Some(loop_config) = &config.loops {
@@ -352,6 +334,41 @@ pub fn match_scan(
         frames: scan.frames.iter().map(|f| f.stem.clone()).collect(),
         pairs,
     })
+}
+
+/// The checked matches of the pair (a, b): the matcher's, with guided matching those carried through
+/// the frames between from `by_pair` (the pairs one frame shorter), verified, then densified (empty
+/// when too few pass).
+fn one_pair(
+    frames: &[MatchFrame],
+    matcher: &dyn Matcher,
+    (a, b): (usize, usize),
+    by_pair: &HashMap<(usize, usize), Vec<Match>>,
+    config: &MatchConfig,
+    densify: &(dyn Fn(usize, usize, Vec<Match>) -> Vec<Match> + Sync),
+) -> Result<PairMatches, MatchError> {
+    let gap = b - a;
+    let mut raw = matcher.match_pair(&frames[a], &frames[b])?;
+    if let Some(guided) = config.guided.as_ref().filter(|g| g.through && gap > 1) {
+        // Through the frame before b, and through the one after a (either may be missing where a
+        // stretch has too little texture).
+        let mut through = vec![b - 1];
+        through.extend((gap > 2).then_some(a + 1));
+        for c in through {
+            if let (Some(ac), Some(cb)) = (by_pair.get(&(a, c)), by_pair.get(&(c, b))) {
+                raw.extend(guided::chain(&frames[a], &frames[b], ac, cb, guided));
+            }
+        }
+    }
+    // Carried matches may repeat the matcher's (one point reached by several routes).
+    let raw = if config.guided.is_some() { distinct(raw) } else { raw };
+    let mut matches = verify(&frames[a], &frames[b], raw, config);
+    if matches.len() < config.min_inliers {
+        matches.clear();
+    } else {
+        matches = densify(a, b, matches);
+    }
+    Ok(PairMatches { a, b, matches, loop_closure: false })
 }
 
 /// Keeps the matches inside both masks that agree with the pair's epipolar geometry (and with their
