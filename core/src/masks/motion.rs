@@ -74,8 +74,9 @@ impl Similarity {
 /// border reads there anyway), for pyramid levels up to `max_level`. LK samples a 21 px window at
 /// every level, and a window that crosses the image's edge takes a per-pixel slow path: at the
 /// coarsest level (1/8) of a tracker window a few hundred pixels wide that was nearly every point,
-/// and most of LK's time (on the seed-1 can, 109 -> 82 ms a frame in all). 10 px (the half window)
-/// and a margin of 2 at the coarsest level keep every point of the unpadded image off that path.
+/// and most of LK's time (with it, the whole tracker took 47.7 ms a frame in the mean over seeds 1-3,
+/// without 37). 10 px (the half window) and a margin of 2 at the coarsest level keep every point of
+/// the unpadded image off that path.
 fn lk_pad(max_level: usize) -> usize {
     12 << max_level
 }
