@@ -44,7 +44,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let scan = Scan::open(&args.scan)?;
     let bar = ProgressBar::new(0);
     bar.set_style(
-        ProgressStyle::with_template("matching {bar:30} pair {pos}/{len} [{elapsed} < {eta}]")
+        ProgressStyle::with_template("matching {bar:30} pair {pos}/{len} [{elapsed} < {eta}] {msg}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let cancel = Arc::new(AtomicBool::new(false));
@@ -59,6 +59,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     if args.guided {
         config.guided = Some(fmov_core::matching::guided::GuidedConfig::default());
     }
+    // The frames load and the matcher prepares before the first pair (the built-in one tracks
+    // features through the whole scan: tens of seconds), and loop closures come after the last.
+    let then = if config.loops.is_some() { "(loop closures)" } else { "" };
     let set = match_scan(
         &scan,
         matcher.as_mut(),
@@ -66,10 +69,16 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         &mut |done, total| {
             bar.set_length(total as u64);
             bar.set_position(done as u64);
+            bar.set_message(match done {
+                0 => "(preparing)",
+                d if d == total => then,
+                _ => "",
+            });
         },
         &cancel,
-    )?;
+    );
     bar.finish_and_clear();
+    let set = set?;
     let path = scan.root.join(MATCHES_FILE);
     set.write(&path)?;
     let total: usize = set.pairs.iter().map(|p| p.matches.len()).sum();

@@ -141,12 +141,14 @@ fn measure_config(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, confi
     let set =
         match_scan(scan, matcher, config, &mut |done, total| reports.push((done, total)), &AtomicBool::new(false))
             .expect("matches");
-    // Progress comes every few pairs, not once per gap, and ends at the total.
+    // Progress comes before the matcher prepares, then every few pairs (not once per gap), and ends
+    // at the total.
     let total: usize = (1..=interval).map(|g| scan.len().saturating_sub(g)).sum();
     let chunk = 4 * rayon::current_num_threads();
-    let expected: usize = (1..=interval).map(|g| scan.len().saturating_sub(g).div_ceil(chunk)).sum();
+    let expected: usize = 1 + (1..=interval).map(|g| scan.len().saturating_sub(g).div_ceil(chunk)).sum::<usize>();
     assert_eq!(reports.len(), expected, "{reports:?}");
     assert!(reports.windows(2).all(|w| w[0].0 < w[1].0) && reports.last() == Some(&(total, total)), "{reports:?}");
+    assert_eq!(reports[0], (0, total));
 
     // Stored and read back as the training will read it.
     set.write(&scan.root.join(MATCHES_FILE)).expect("write");

@@ -253,7 +253,8 @@ pub fn match_scan_builtin(
 }
 
 /// Matches every pair of frames up to `config.interval` apart. `progress(done, total)` counts the pairs
-/// matched, called every few pairs; `cancel` is checked as often.
+/// matched, called once before the frames load and then every few pairs; `cancel` is checked as
+/// often.
 pub fn match_scan(
     scan: &Scan,
     matcher: &mut dyn Matcher,
@@ -261,6 +262,12 @@ pub fn match_scan(
     progress: &mut dyn FnMut(usize, usize),
     cancel: &AtomicBool,
 ) -> Result<MatchSet, MatchError> {
+    let n = scan.len();
+    // Gap by gap, so that a pair can be reached through the pairs one frame shorter (guided matching).
+    let total: usize = (1..=config.interval).map(|g| n.saturating_sub(g)).sum();
+    // Said before the frames load and the matcher prepares, which may take a while (the built-in
+    // one tracks features through the whole scan).
+    progress(0, total);
     let frames = load_match_frames(scan)?;
     matcher.prepare(&frames)?;
     let corners: Vec<Vec<[f32; 2]>> = match config.guided {
@@ -275,10 +282,7 @@ pub fn match_scan(
         None => matches,
     };
     let matcher: &dyn Matcher = matcher;
-    let n = frames.len();
     let mut pairs = Vec::new();
-    // Gap by gap, so that a pair can be reached through the pairs one frame shorter (guided matching).
-    let total: usize = (1..=config.interval).map(|g| n.saturating_sub(g)).sum();
     let mut done = 0;
     let mut by_pair: HashMap<(usize, usize), Vec<Match>> = HashMap::new();
     // A few pairs per worker at a time, so that progress is reported often (and a cancel is seen
