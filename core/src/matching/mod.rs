@@ -263,7 +263,6 @@ pub fn match_scan(
     cancel: &AtomicBool,
 ) -> Result<MatchSet, MatchError> {
     let n = scan.len();
-    // Gap by gap, so that a pair can be reached through the pairs one frame shorter (guided matching).
     let total: usize = (1..=config.interval).map(|g| n.saturating_sub(g)).sum();
     // Said before the frames load and the matcher prepares, which may take a while (the built-in
     // one tracks features through the whole scan).
@@ -289,6 +288,7 @@ pub fn match_scan(
     // soon) without leaving a worker idle.
     let chunk = 4 * rayon::current_num_threads().max(1);
     let carried = config.guided.as_ref().is_some_and(|g| g.through);
+    // Gap by gap, so that a pair can be reached through the pairs one frame shorter (guided matching).
     for gap in 1..=config.interval.min(n.saturating_sub(1)) {
         let starts: Vec<usize> = (0..n - gap).collect();
         let mut found: Vec<PairMatches> = Vec::with_capacity(starts.len());
