@@ -325,7 +325,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
     let estimated = result.frames.iter().filter(|f| f.silhouette_iou.is_some()).count().max(1);
     if !lost.is_empty() {
         eprintln!(
-            "{} of {} frames lost track (their silhouette under the estimated pose does not match the mask): {}",
+            "{} of {} frames lost track (their silhouette under the estimated pose leaves part of the mask uncovered, or does not match it): {}",
             lost.len(),
             estimated,
             ranges(&lost)

@@ -1,6 +1,6 @@
 //! Did every frame keep track? The reconstruction's silhouette under a frame's estimated pose against
 //! that frame's mask: surface points are projected and splatted into coarse cells, and the cells
-//! compared with the mask's (IoU). A lost frame shows as a silhouette off its mask.
+//! compared with the mask's. A lost frame shows as a silhouette off its mask.
 
 use crate::camera::Camera;
 use nalgebra::{Isometry3, Point3};
@@ -9,8 +9,20 @@ use rayon::prelude::*;
 /// Cell side in pixels: coarse enough that surface samples fill the silhouette without holes.
 const CELL: usize = 4;
 
-/// IoU of the splatted silhouette of `points` (object frame) under `pose` and `mask`.
-pub fn silhouette_iou(points: &[Point3<f64>], pose: &Isometry3<f64>, camera: &Camera, mask: &[bool]) -> f64 {
+/// How the splatted silhouette of a reconstruction under a pose agrees with a frame's mask.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Agreement {
+    /// Intersection over union of the cells.
+    pub iou: f64,
+    /// The fraction of the mask's cells the silhouette covers. An occluder (a hand) hides parts of
+    /// the object from the mask but never adds any, so under a right pose this stays near 1 where
+    /// the IoU falls with the occlusion: the ground-truth mesh under the true poses of the Blender
+    /// scan covers at least 0.998 of every mask, at IoUs down to 0.57 where the fingers cover it.
+    pub coverage: f64,
+}
+
+/// The [`Agreement`] of `points` (object frame) under `pose` with `mask`.
+pub fn agreement(points: &[Point3<f64>], pose: &Isometry3<f64>, camera: &Camera, mask: &[bool]) -> Agreement {
     let (w, h) = (camera.intrinsics.width as usize, camera.intrinsics.height as usize);
     let (cw, ch) = (w.div_ceil(CELL), h.div_ceil(CELL));
     let mut splat = vec![false; cw * ch];
@@ -37,13 +49,20 @@ pub fn silhouette_iou(points: &[Point3<f64>], pose: &Isometry3<f64>, camera: &Ca
     }
     // A mask cell counts when at least half of it is object.
     let half = (CELL * CELL / 2) as u16;
-    let (mut inter, mut union) = (0usize, 0usize);
+    let (mut inter, mut union, mut masked) = (0usize, 0usize, 0usize);
     for i in 0..cw * ch {
         let m = cells[i] >= half;
         inter += usize::from(m && filled[i]);
         union += usize::from(m || filled[i]);
+        masked += usize::from(m);
     }
-    if union == 0 { 0.0 } else { inter as f64 / union as f64 }
+    let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    Agreement { iou: ratio(inter, union), coverage: ratio(inter, masked) }
+}
+
+/// IoU of the splatted silhouette of `points` (object frame) under `pose` and `mask`.
+pub fn silhouette_iou(points: &[Point3<f64>], pose: &Isometry3<f64>, camera: &Camera, mask: &[bool]) -> f64 {
+    agreement(points, pose, camera, mask).iou
 }
 
 /// The mean [`silhouette_iou`] of `points` over the frames with a pose (`masks` by frame).
@@ -91,6 +110,15 @@ mod tests {
         // 4 px cells quantise a 30 px disc: 0.84 for an exact pose.
         assert!(right > 0.8, "{right}");
         assert!(wrong < 0.2, "{wrong}");
+        // A hand over the left half of the disc: the mask loses it, the silhouette does not. The IoU
+        // halves, and the silhouette still covers all of what the mask shows.
+        let occluded: Vec<bool> = mask.iter().enumerate().map(|(i, &m)| m && i % 160 >= 80).collect();
+        let hidden = agreement(&points, &at(0.0), &camera, &occluded);
+        assert!(hidden.iou < 0.6 && hidden.coverage > 0.98, "{hidden:?}");
+        // Moved off its mask by a quarter of its width: an IoU like the right pose's under that hand,
+        // but a coverage that tells them apart.
+        let off = agreement(&points, &at(0.05), &camera, &mask);
+        assert!(off.iou > 0.45 && off.coverage < 0.75, "{off:?}");
     }
 
     #[test]

@@ -148,6 +148,14 @@ pub struct PoseFreeConfig {
     pub pnp_threshold_px: f64,
     /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
     pub lost_iou: f64,
+    /// So is a frame whose silhouette covers less than this fraction of its mask
+    /// ([`diagnose::Agreement::coverage`]): a hand lowers the IoU of a right pose, not its
+    /// coverage. Every frame of four runs that kept track (the seed-3 boxes, default and guided
+    /// matches) covered at least 0.986 of its mask, the ground truth at least 0.998; the Blender
+    /// scan's run (AUC_ATE 0.32, HD_RMSE 8.6 mm) fell to 0.83-0.85 over frames 20-29 and to 0.26
+    /// at frame 50, where the IoU named 6 frames. A mask that takes in background lowers it too
+    /// (what the frame is flagged for then is the disagreement), hence the margin below 0.98.
+    pub lost_coverage: f64,
     pub seed: u64,
     /// With a checkpoint path: seconds between checkpoints of progressive training (taken between
     /// groups; 0: after every group).
@@ -233,6 +241,7 @@ impl Default for PoseFreeConfig {
             pose_graph_depth_uncertainty: None,
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
+            lost_coverage: 0.85,
             seed: 0,
             checkpoint_every_s: crate::reconstruct::CHECKPOINT_EVERY_S,
         }
@@ -276,6 +285,8 @@ pub struct VirtualFrame {
 pub struct FrameReport {
     pub frame: usize,
     pub silhouette_iou: Option<f64>,
+    /// The fraction of the mask the silhouette covers (see [`PoseFreeConfig::lost_coverage`]).
+    pub mask_coverage: Option<f64>,
     pub pnp_inliers: Option<f64>,
     pub lost: bool,
     /// Progressive training held its pose at constant velocity: few matches to the frames before,
@@ -800,10 +811,19 @@ pub fn reconstruct_pose_free_resumable(
     }
     let frames: Vec<FrameReport> = (0..n)
         .map(|f| {
-            let iou = poses[f].map(|p| diagnose::silhouette_iou(&check_points, &p, &data.camera, &data.frames[f].mask));
+            let agreement =
+                poses[f].map(|p| diagnose::agreement(&check_points, &p, &data.camera, &data.frames[f].mask));
             let inliers = real[f].map(|r| r.inlier_fraction);
-            let lost = data.frames[f].mask_area > 0 && iou.is_none_or(|v| v < config.lost_iou);
-            FrameReport { frame: f, silhouette_iou: iou, pnp_inliers: inliers, lost, held: held_frames[f] }
+            let off = |a: &diagnose::Agreement| a.iou < config.lost_iou || a.coverage < config.lost_coverage;
+            let lost = data.frames[f].mask_area > 0 && agreement.as_ref().is_none_or(off);
+            FrameReport {
+                frame: f,
+                silhouette_iou: agreement.map(|a| a.iou),
+                mask_coverage: agreement.map(|a| a.coverage),
+                pnp_inliers: inliers,
+                lost,
+                held: held_frames[f],
+            }
         })
         .collect();
     phases.push(PhaseTime { phase: "meshing", wall_s: t4.elapsed().as_secs_f64() });
