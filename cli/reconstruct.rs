@@ -303,6 +303,7 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
             "matches_used": result.matches_used,
             "lost_frames": lost,
             "held_frames": held,
+            "blurred_surface": result.blurred_surface,
             "frames": result.frames,
         }),
     )?;

@@ -124,6 +124,7 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     println!("auc_ate {auc:.2}, rpe_r {rpe_r:.2} deg, hd_rmse {hd:.2} mm");
     assert!(auc > AUC_MIN && rpe_r < RPE_R_MAX && hd < HD_MAX, "auc {auc}, rpe_r {rpe_r}, hd {hd}");
     assert!(report["lost_frames"].as_array().is_some_and(Vec::is_empty), "{}", report["lost_frames"]);
+    assert_eq!(report["blurred_surface"], false, "final sharpness {}", report["final"]["inv_s"]);
     assert_eq!(report["unit"], "metre");
     assert_eq!(read_json(&out.join("poses.json"))["unit"], "metre");
     let mesh = fmov_core::mesh::TriMesh::load(&out.join("mesh.ply")).expect("mesh");
@@ -151,12 +152,15 @@ fn a_scan_that_cannot_be_tracked_is_diagnosed() {
         std::fs::rename(&to, &from).expect("mv dir");
     }
     let out = dir.path().join("out");
-    let o = fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--preset", "fast", "--no-refine"]);
+    let o = fmov(&["reconstruct", path_str(&scan), "--out", path_str(&out), "--preset", "fast"]);
     let err = stderr(&o);
     assert!(err.contains("lost track"), "{err}");
+    // Frames that disagree on the shape leave the refined surface soft, and the command says so.
+    assert!(err.contains("surface stayed blurred"), "{err}");
     let report: serde_json::Value = read_json(&out.join("report.json"));
     let lost = report["lost_frames"].as_array().map_or(0, Vec::len);
     assert!(lost >= 4, "only {lost} frames reported lost");
+    assert_eq!(report["blurred_surface"], true, "final sharpness {}", report["final"]["inv_s"]);
     // Without --object-size a monocular result has no scale, and its files say so.
     assert_eq!(report["unit"], "arbitrary");
     assert_eq!(read_json(&out.join("poses.json"))["unit"], "arbitrary");

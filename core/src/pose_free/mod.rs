@@ -156,6 +156,14 @@ pub struct PoseFreeConfig {
     /// at frame 50, where the IoU named 6 frames. A mask that takes in background lowers it too
     /// (what the frame is flagged for then is the disagreement), hence the margin below 0.98.
     pub lost_coverage: f64,
+    /// The refinement ending with a NeuS sharpness (`inv_s`) below this is reported as a blurred
+    /// surface: frames that disagree on where the surface is keep it soft, while a trajectory the
+    /// shape has followed passes the silhouette check above. At the end of the refinement, runs
+    /// that kept track reached 220-476 (default preset, five runs, AUC_ATE 6.35-8.80) and 449-791
+    /// (fast); runs that did not, 3-158: the Blender scan 37-63, the 40-frame can without the match
+    /// loss 117 (AUC_ATE 0.69, no frame flagged), the drifting seed-3 mustard 158 (AUC_ATE 0.50).
+    /// Between the highest of those and the lowest good run; a warning, not a failure.
+    pub blurred_inv_s: f32,
     pub seed: u64,
     /// With a checkpoint path: seconds between checkpoints of progressive training (taken between
     /// groups; 0: after every group).
@@ -242,6 +250,7 @@ impl Default for PoseFreeConfig {
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             lost_coverage: 0.85,
+            blurred_inv_s: 180.0,
             seed: 0,
             checkpoint_every_s: crate::reconstruct::CHECKPOINT_EVERY_S,
         }
@@ -308,6 +317,9 @@ pub struct PoseFreeResult {
     pub samples_per_second: f64,
     pub skipped_frames: Vec<usize>,
     pub matches_used: usize,
+    /// The refinement ended on a blurred surface ([`PoseFreeConfig::blurred_inv_s`]; never without
+    /// a refinement, whose progressive training ends soft after a shape reset).
+    pub blurred_surface: bool,
     /// The trained fields (the mesh's units), for baking a texture or re-meshing.
     pub fields: Fields,
 }
@@ -797,6 +809,14 @@ pub fn reconstruct_pose_free_resumable(
         poses = between_neighbours(&poses, &unmatched);
         phases.push(PhaseTime { phase: "global refinement", wall_s: t3.elapsed().as_secs_f64() });
     }
+    let sharpness = final_trainer.fields.inv_s();
+    let blurred_surface = config.refine && sharpness < config.blurred_inv_s;
+    if blurred_surface {
+        progress(Progress::Warning(format!(
+            "the refined surface stayed blurred (NeuS sharpness {sharpness:.0}, below {:.0}): the frames disagree on where it is, so their poses are likely off even where the silhouettes match the masks",
+            config.blurred_inv_s
+        )));
+    }
     progress(Progress::Phase("meshing"));
     let t4 = Instant::now();
     let mut mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
@@ -843,6 +863,7 @@ pub fn reconstruct_pose_free_resumable(
         samples_per_second: samples as f64 / train_s.max(1e-9),
         skipped_frames,
         matches_used,
+        blurred_surface,
         fields: final_trainer.fields,
     })
 }
