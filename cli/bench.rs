@@ -82,7 +82,18 @@ pub fn run(args: &Args) -> Result<ExitCode> {
             let entry = match outcome {
                 Ok(result) => {
                     let m = evaluate_folder(&scan, &dir, &options)?;
-                    serde_json::json!({"scan": name, "row": row, "label": label, "metrics": m, "wall_s": wall_s, "lost_frames": result.lost_frames()})
+                    serde_json::json!({
+                        "scan": name,
+                        "row": row,
+                        "label": label,
+                        "metrics": m,
+                        "wall_s": wall_s,
+                        "lost_frames": result.lost_frames(),
+                        "held_frames": result.held_frames(),
+                        "blurred_surface": result.blurred_surface,
+                        "final_inv_s": result.last.inv_s,
+                        "frames": result.frames,
+                    })
                 }
                 Err(e) => {
                     serde_json::json!({"scan": name, "row": row, "label": label, "error": format!("{e:#}"), "wall_s": wall_s})
@@ -107,7 +118,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         }
     }
     std::fs::write(args.out.join("bench.json"), serde_json::to_string_pretty(&table)?)?;
-    outln!("\n| scan | method | AUC_ATE | RPE_t cm | RPE_r deg | HD_RMSE mm | wall s |\n|---|---|---|---|---|---|---|");
+    outln!(
+        "\n| scan | method | AUC_ATE | RPE_t cm | RPE_r deg | HD_RMSE mm | wall s | diagnosis |\n|---|---|---|---|---|---|---|---|"
+    );
     for e in &table {
         outln!("{}", markdown_row(e));
     }
@@ -122,16 +135,29 @@ fn markdown_row(e: &serde_json::Value) -> String {
     let scan = e["scan"].as_str().unwrap_or("?");
     let label = e["label"].as_str().unwrap_or("?");
     if let Some(err) = e["error"].as_str() {
-        return format!("| {scan} | {label} | failed: {err} | | | | {:.0} |", e["wall_s"].as_f64().unwrap_or(0.0));
+        return format!("| {scan} | {label} | failed: {err} | | | | {:.0} | |", e["wall_s"].as_f64().unwrap_or(0.0));
     }
     format!(
-        "| {scan} | {label} | {} | {} | {} | {} | {:.0} |",
+        "| {scan} | {label} | {} | {} | {} | {} | {:.0} | {} |",
         figure(e, "auc_ate"),
         figure(e, "rpe_t_cm"),
         figure(e, "rpe_r_deg"),
         figure(e, "hd_rmse_mm"),
-        e["wall_s"].as_f64().unwrap_or(0.0)
+        e["wall_s"].as_f64().unwrap_or(0.0),
+        diagnosis(e)
     )
+}
+
+/// What `fmov reconstruct` would have said of the row: frames lost, a blurred surface.
+fn diagnosis(e: &serde_json::Value) -> String {
+    let Some(lost) = e["lost_frames"].as_array() else {
+        return String::new(); // the known-pose row has nothing to diagnose
+    };
+    let mut parts = vec![format!("{} lost", lost.len())];
+    if e["blurred_surface"].as_bool() == Some(true) {
+        parts.push(format!("blurred (inv_s {:.0})", e["final_inv_s"].as_f64().unwrap_or(0.0)));
+    }
+    parts.join(", ")
 }
 
 fn print_row(e: &serde_json::Value) {
