@@ -159,10 +159,11 @@ pub struct PoseFreeConfig {
     /// The refinement ending with a NeuS sharpness (`inv_s`) below this is reported as a blurred
     /// surface: frames that disagree on where the surface is keep it soft, while a trajectory the
     /// shape has followed passes the silhouette check above. At the end of the refinement, runs
-    /// that kept track reached 220-476 (default preset, five runs, AUC_ATE 6.35-8.80) and 449-791
-    /// (fast); runs that did not, 3-158: the Blender scan 37-63, the 40-frame can without the match
-    /// loss 117 (AUC_ATE 0.69, no frame flagged), the drifting seed-3 mustard 158 (AUC_ATE 0.50).
-    /// Between the highest of those and the lowest good run; a warning, not a failure.
+    /// that kept track reached 220-476 (default preset, eight runs, AUC_ATE 6.35-9.00) and 449-791
+    /// (fast); runs that did not, 3-158: the Blender scan 37-63, the seed-4 gelatin box 51, the
+    /// 40-frame can without the match loss 117 (AUC_ATE 0.69, no frame flagged), the drifting
+    /// seed-3 mustard 158 (AUC_ATE 0.50). Between the highest of those and the lowest good run (a
+    /// thin margin: a warning, not a failure).
     pub blurred_inv_s: f32,
     pub seed: u64,
     /// With a checkpoint path: seconds between checkpoints of progressive training (taken between
