@@ -729,10 +729,21 @@ impl StudioApp {
             .result
             .as_ref()
             .map(|r| (r.mesh.triangles.len(), r.poses.iter().flatten().count(), r.metrics.clone(), r.folder.clone()));
+        let diagnosis = self.result.as_ref().map(|r| r.diagnosis.clone()).unwrap_or_default();
         if let Some((triangles, posed, metrics, folder)) = info {
             ui.separator();
             ui.heading("Result");
             ui.label(format!("{} triangles, {} poses", triangles, posed));
+            let warn = ui.visuals().warn_fg_color;
+            if !diagnosis.lost_frames.is_empty() {
+                ui.colored_label(
+                    warn,
+                    format!("{} frames lost track (marked on the timeline)", diagnosis.lost_frames.len()),
+                );
+            }
+            if diagnosis.blurred_surface {
+                ui.colored_label(warn, "The surface stayed blurred: the poses are likely off");
+            }
             if let Some(m) = &metrics {
                 egui::Grid::new("metrics").show(ui, |ui| {
                     let row = |ui: &mut egui::Ui, name: &str, v: Option<f64>, unit: &str| {

@@ -171,6 +171,10 @@ pub fn import(source: PathBuf, out: PathBuf) -> Job {
 pub struct Diagnosis {
     pub lost_frames: Vec<usize>,
     pub held_frames: Vec<usize>,
+    /// The refinement ended on a blurred surface: the poses are likely off even where no frame is
+    /// lost (absent from files written before the check).
+    #[serde(default)]
+    pub blurred_surface: bool,
 }
 
 const DIAGNOSIS_FILE: &str = "frames.json";
@@ -329,7 +333,11 @@ fn run_reconstruction(
             let trusted = r.trusted_poses();
             let frames = PhotoFrames { scan, poses: &trusted };
             bake(texture_mesh(&r.fields, &r.mesh, &Normalisation::IDENTITY, TEXTURE_SIZE, Some(&frames)), folder, tx);
-            let diagnosis = Diagnosis { lost_frames: r.lost_frames(), held_frames: r.held_frames() };
+            let diagnosis = Diagnosis {
+                lost_frames: r.lost_frames(),
+                held_frames: r.held_frames(),
+                blurred_surface: r.blurred_surface,
+            };
             (r.mesh, r.poses, diagnosis)
         }
     };
@@ -353,4 +361,22 @@ fn load_or_match(scan: &Scan, interval: usize, tx: &Sender<Event>, cancel: &Atom
     let set = match_scan_builtin(scan, interval, &mut progress, cancel)?;
     set.write(&scan.root.join(fmov_core::matching::MATCHES_FILE))?;
     Ok(set)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Diagnosis;
+
+    #[test]
+    fn a_diagnosis_is_kept_beside_the_result_and_read_back() -> anyhow::Result<()> {
+        let dir = tempfile::tempdir()?;
+        let written = Diagnosis { lost_frames: vec![3, 4], held_frames: vec![7], blurred_surface: true };
+        written.write(dir.path())?;
+        assert_eq!(Diagnosis::read(dir.path()), written);
+        // A file from before the sharpness check: nothing blurred, the frames as they were.
+        std::fs::write(dir.path().join("frames.json"), r#"{"lost_frames": [5], "held_frames": []}"#)?;
+        let old = Diagnosis::read(dir.path());
+        assert_eq!((old.lost_frames, old.blurred_surface), (vec![5], false));
+        Ok(())
+    }
 }
