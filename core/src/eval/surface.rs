@@ -1,56 +1,53 @@
 //! Exact closest-point queries on a triangle mesh.
 //!
-//! A KD-tree (kiddo) over triangle centroids finds a first candidate; its exact distance U bounds the
-//! answer, so every triangle that can beat it has its centroid within U + R (R = largest centroid-to-
-//! vertex distance of any triangle): those are all checked exactly. Correct for any mesh, fast when
-//! triangles are of similar size (scanned and extracted meshes are).
+//! An R*-tree (rstar) over the triangles' bounding boxes answers each query by branch and bound: a
+//! subtree is opened only if its box is nearer than the best triangle found so far. The cost therefore
+//! stays logarithmic however far the query lies from the surface and however uneven the triangles are
+//! (a badly aligned or diverged reconstruction puts ICP's points far from the true surface).
 
 use crate::mesh::TriMesh;
-use kiddo::SquaredEuclidean;
-use kiddo::immutable::float::kdtree::ImmutableKdTree;
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
+use rstar::{AABB, PointDistance, RTree, RTreeObject};
+
+/// One triangle of the mesh, as the tree stores it.
+#[derive(Debug, Clone)]
+struct Triangle([Point3<f64>; 3]);
+
+impl RTreeObject for Triangle {
+    type Envelope = AABB<[f64; 3]>;
+
+    fn envelope(&self) -> Self::Envelope {
+        let [a, b, c] = self.0;
+        AABB::from_corners(a.coords.inf(&b.coords).inf(&c.coords).into(), a.coords.sup(&b.coords).sup(&c.coords).into())
+    }
+}
+
+impl PointDistance for Triangle {
+    fn distance_2(&self, point: &[f64; 3]) -> f64 {
+        let p = Point3::from(*point);
+        (closest_point_on_triangle(&p, &self.0) - p).norm_squared()
+    }
+}
 
 #[derive(Debug)]
 pub struct SurfaceIndex {
-    triangles: Vec<[Point3<f64>; 3]>,
-    tree: ImmutableKdTree<f64, u64, 3, 32>,
-    max_reach: f64,
+    tree: RTree<Triangle>,
 }
 
 impl SurfaceIndex {
     pub fn new(mesh: &TriMesh) -> Self {
-        let triangles: Vec<[Point3<f64>; 3]> = (0..mesh.triangles.len()).map(|t| mesh.triangle(t)).collect();
-        let centroids: Vec<[f64; 3]> =
-            triangles.iter().map(|t| ((t[0].coords + t[1].coords + t[2].coords) / 3.0).into()).collect();
-        let max_reach = triangles
-            .iter()
-            .zip(&centroids)
-            .map(|(t, c)| {
-                let c = Point3::from(*c);
-                t.iter().map(|v| (v - c).norm()).fold(0.0, f64::max)
-            })
-            .fold(0.0, f64::max);
-        // The immutable tree copes with many equal coordinates (the mutable one's buckets overflow).
-        Self { tree: ImmutableKdTree::new_from_slice(&centroids), triangles, max_reach }
+        let triangles = (0..mesh.triangles.len()).map(|t| Triangle(mesh.triangle(t))).collect();
+        Self { tree: RTree::bulk_load(triangles) }
     }
 
-    /// The closest point of the surface to `p`.
+    /// The closest point of the surface to `p` (`p` itself for a mesh with no triangles).
     pub fn closest_point(&self, p: &Point3<f64>) -> Point3<f64> {
         let q: [f64; 3] = p.coords.into();
-        let first = self.tree.nearest_one::<SquaredEuclidean>(&q);
-        let mut best = closest_point_on_triangle(p, &self.triangles[first.item as usize]);
-        let mut best_d2 = (best - p).norm_squared();
-        let radius = best_d2.sqrt() + self.max_reach;
-        for candidate in self.tree.within_unsorted::<SquaredEuclidean>(&q, radius * radius) {
-            let c = closest_point_on_triangle(p, &self.triangles[candidate.item as usize]);
-            let d2 = (c - p).norm_squared();
-            if d2 < best_d2 {
-                best_d2 = d2;
-                best = c;
-            }
+        match self.tree.nearest_neighbor(&q) {
+            Some(triangle) => closest_point_on_triangle(p, &triangle.0),
+            None => *p,
         }
-        best
     }
 
     /// Distances from each point to the surface, in parallel.
@@ -159,6 +156,43 @@ mod tests {
             let got = (index.closest_point(&p) - p).norm();
             assert!((got - expected).abs() < 1e-12, "{p}: {got} vs {expected}");
         }
+    }
+
+    /// A soup of random triangles of very uneven size, queried near and far: the tree agrees with a
+    /// brute-force search over every triangle.
+    #[test]
+    fn matches_brute_force_on_uneven_triangles() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut mesh = TriMesh::default();
+        for t in 0..300u32 {
+            let size = if t % 50 == 0 { 2.0 } else { 0.02 };
+            let base =
+                Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            for _ in 0..3 {
+                let jitter =
+                    Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+                mesh.positions.push(Point3::from(base + jitter * size));
+            }
+            mesh.triangles.push([3 * t, 3 * t + 1, 3 * t + 2]);
+        }
+        let index = SurfaceIndex::new(&mesh);
+        for i in 0..400 {
+            let scale = if i % 2 == 0 { 1.5 } else { 40.0 };
+            let p = Point3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))
+                * scale;
+            let brute = (0..mesh.triangles.len())
+                .map(|t| (closest_point_on_triangle(&p, &mesh.triangle(t)) - p).norm())
+                .fold(f64::INFINITY, f64::min);
+            let got = (index.closest_point(&p) - p).norm();
+            assert!((got - brute).abs() < 1e-12, "{p}: {got} vs {brute}");
+        }
+    }
+
+    #[test]
+    fn empty_mesh_answers_the_query_point() {
+        let index = SurfaceIndex::new(&TriMesh::default());
+        let p = Point3::new(1.0, 2.0, 3.0);
+        assert_eq!(index.closest_point(&p), p);
     }
 }
 
