@@ -254,6 +254,30 @@ fn importing_an_image_folder_opens_the_new_scan() {
     assert_eq!((saved.fx, saved.fy, saved.cx, saved.cy), (460.0, 460.0, 239.5, 179.5));
 }
 
+/// A project reopened with a result that lost track of frames and ended blurred: the Result panel
+/// says so (the lost frames are also marked on the timeline).
+#[test]
+fn a_reopened_result_says_it_lost_track() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scan = demo_copy(tmp.path(), true);
+    let result = result_folder(&scan);
+    std::fs::create_dir_all(&result).expect("result folder");
+    // The demo's own mesh and poses stand in for a reconstruction; the diagnosis is what is tested.
+    let mesh = fmov_core::mesh::TriMesh::load(&scan.join("gt/mesh.ply")).expect("demo mesh");
+    mesh.save(&result.join("mesh.glb")).expect("mesh.glb");
+    std::fs::copy(scan.join("gt/poses.json"), result.join("poses.json")).expect("poses");
+    std::fs::write(
+        result.join("frames.json"),
+        r#"{"lost_frames": [3, 4, 5], "held_frames": [], "blurred_surface": true}"#,
+    )
+    .expect("frames.json");
+    let mut h = harness(scan);
+    h.run();
+    h.get_by_label("3 frames lost track (marked on the timeline)");
+    h.get_by_label("The surface stayed blurred: the poses are likely off");
+    save_screen(&mut h, "result_lost_track");
+}
+
 #[test]
 fn a_folder_that_is_not_a_scan_says_why() {
     // A fixed path, so that the message (which names it) is the same in every run.
