@@ -725,23 +725,25 @@ impl StudioApp {
                 .allow_scroll(false)
                 .show(ui, |plot| plot.line(egui_plot::Line::new("loss", points)));
         }
-        let info = self
-            .result
-            .as_ref()
-            .map(|r| (r.mesh.triangles.len(), r.poses.iter().flatten().count(), r.metrics.clone(), r.folder.clone()));
-        let diagnosis = self.result.as_ref().map(|r| r.diagnosis.clone()).unwrap_or_default();
-        if let Some((triangles, posed, metrics, folder)) = info {
+        let info = self.result.as_ref().map(|r| {
+            (
+                r.mesh.triangles.len(),
+                r.poses.iter().flatten().count(),
+                r.diagnosis.lost_frames.len(),
+                r.diagnosis.blurred_surface,
+                r.metrics.clone(),
+                r.folder.clone(),
+            )
+        });
+        if let Some((triangles, posed, lost, blurred, metrics, folder)) = info {
             ui.separator();
             ui.heading("Result");
             ui.label(format!("{} triangles, {} poses", triangles, posed));
             let warn = ui.visuals().warn_fg_color;
-            if !diagnosis.lost_frames.is_empty() {
-                ui.colored_label(
-                    warn,
-                    format!("{} frames lost track (marked on the timeline)", diagnosis.lost_frames.len()),
-                );
+            if lost > 0 {
+                ui.colored_label(warn, format!("{lost} frames lost track (marked on the timeline)"));
             }
-            if diagnosis.blurred_surface {
+            if blurred {
                 ui.colored_label(warn, "The surface stayed blurred: the poses are likely off");
             }
             if let Some(m) = &metrics {
