@@ -22,7 +22,7 @@ pub struct Args {
     /// Where each run's output goes (DIR/<scan>/<row>/) and bench.json.
     #[arg(long)]
     out: PathBuf,
-    /// Rows to run (default: all): rc, vc, vc+rc, no-match, no-reset, 6dof, exact, gt.
+    /// Rows to run (default: all): rc, vc, vc+rc, no-match, no-reset, 6dof, exact, no-ba, gt.
     #[arg(long, value_delimiter = ',')]
     rows: Option<Vec<String>>,
     #[arg(long, value_enum, default_value = "default")]
@@ -42,6 +42,7 @@ fn rows() -> Vec<(&'static str, &'static str, MethodArgs)> {
         ("no-reset", "full, no reset", MethodArgs { no_reset: true, ..base() }),
         ("6dof", "full, 6-DoF virtual poses", MethodArgs { six_dof: true, ..base() }),
         ("exact", "full, exact virtual camera", MethodArgs { exact_virtual_camera: true, ..base() }),
+        ("no-ba", "full, no bundle adjustment", MethodArgs { no_bundle_adjust: true, ..base() }),
     ]
 }
 

@@ -22,6 +22,12 @@ pub struct Args {
 pub fn run(args: &Args) -> Result<ExitCode> {
     let scan = Scan::open(&args.scan)?;
     let options = EvalOptions { samples: args.samples.max(1000), ..EvalOptions::default() };
+    // The surface ICP takes seconds, up to a quarter of a minute on a result far off the truth.
+    outln!(
+        "scoring {} against the ground truth of {} (trajectory, then surface)",
+        args.result.display(),
+        args.scan.display()
+    );
     let metrics = evaluate_folder(&scan, &args.result, &options)?;
     print_table(&metrics);
     let path = metrics.write(&args.result)?;

@@ -13,7 +13,6 @@ use fmov_core::pose_free::{
 use fmov_core::reconstruct::Progress;
 use fmov_core::scan::Scan;
 use fmov_core::texturing::{PhotoFrames, texture_mesh};
-use fmov_core::train::data::Normalisation;
 use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
@@ -65,6 +64,9 @@ pub struct MethodArgs {
     /// (takes out the turn a fixed-point fit loses on a thin object; see the README).
     #[arg(long)]
     pub(crate) uncertain_depth_rotations: bool,
+    /// Keep the refinement's poses as they are: skip the bundle adjustment on the matches after it.
+    #[arg(long)]
+    pub(crate) no_bundle_adjust: bool,
 }
 
 impl MethodArgs {
@@ -80,6 +82,7 @@ impl MethodArgs {
         c.six_dof |= self.six_dof;
         c.loop_closures &= !self.no_loop_closures;
         c.pose_graph &= !self.no_pose_graph;
+        c.bundle_adjust &= !self.no_bundle_adjust;
         if self.no_pose_graph_guard {
             c.pose_graph_guard = None;
         } else if self.pose_graph_guard {
@@ -147,9 +150,9 @@ pub fn run_and_write(
     // Frames that lost track would paint the texture with the wrong surface: project only the others.
     let trusted = result.trusted_poses();
     let bake = |mesh: &TriMesh, size: u32| -> Result<TriMesh> {
-        // The pose-free fields live in the mesh's own (normalised) units.
+        // The result's normalisation maps the fields' unit sphere to the mesh's units.
         let frames = PhotoFrames { scan, poses: &trusted };
-        Ok(texture_mesh(&result.fields, mesh, &Normalisation::IDENTITY, size, Some(&frames))?)
+        Ok(texture_mesh(&result.fields, mesh, &result.normalisation, size, Some(&frames))?)
     };
     let written = outputs::write(out, output, result.mesh.clone(), Some(&bake), result.poses.clone())?;
     let virtual_poses = serde_json::json!({

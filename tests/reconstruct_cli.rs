@@ -102,17 +102,21 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     let report: serde_json::Value = read_json(&out.join("report.json"));
     let phases: Vec<&str> =
         report["phases"].as_array().expect("phases").iter().filter_map(|p| p["phase"].as_str()).collect();
-    for p in ["progressive training", "virtual to real", "global refinement", "meshing"] {
+    for p in
+        ["progressive training", "virtual to real", "global refinement", "bundle adjustment", "surface fit", "meshing"]
+    {
         assert!(phases.contains(&p), "phase {p} missing from {phases:?}");
     }
     let virtual_poses: serde_json::Value = read_json(&out.join("virtual_poses.json"));
     assert_eq!(virtual_poses["frames"].as_array().map(Vec::len), Some(40));
-    // Measured (release, AMD EPYC): auc_ate 9.72, rpe_r 0.18 deg, hd_rmse 1.37 mm (9.56, 0.27, 1.61 mm in
-    // 18b2513, one rotation solve in the refinement instead of three; 8.95, 0.60, 1.74 mm before the 0.3
-    // initial sphere and the second rotation solve; 8.07, 1.05, 2.09 mm before `pose_graph`).
-    const AUC_MIN: f64 = 6.5;
-    const RPE_R_MAX: f64 = 2.0;
-    const HD_MAX: f64 = 5.0;
+    // Measured (release, AMD EPYC): auc_ate 9.73, rpe_r 0.18 deg, hd_rmse 1.23 mm with the bundle
+    // adjustment and the surface fitted afresh to its poses (9.72, 0.18, 1.37 mm before them; 9.56,
+    // 0.27, 1.61 mm in 18b2513, one rotation solve in the refinement instead of three; 8.95, 0.60,
+    // 1.74 mm before the 0.3 initial sphere and the second rotation solve; 8.07, 1.05, 2.09 mm before
+    // `pose_graph`).
+    const AUC_MIN: f64 = 8.5;
+    const RPE_R_MAX: f64 = 0.6;
+    const HD_MAX: f64 = 2.5;
     let o = fmov(&["eval", "--scan", path_str(&scan), "--result", path_str(&out), "--samples", "30000"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let m: serde_json::Value = read_json(&out.join("metrics.json"));

@@ -173,6 +173,13 @@ fn pose_free_refinement_resumes_where_it_stopped() {
         match_loss: true,
         match_interval: 3,
         pose_graph_again: vec![6, 16],
+        // This tiny scan has no matches to bundle-adjust on, so no surface is fitted afresh either
+        // (`tests/reconstruct_cli.rs` runs both); keep it short should that change.
+        surface_fit: Some(TrainConfig {
+            rays_per_step: 192,
+            steps: 12,
+            ..fmov_core::reconstruct::Preset::Fast.config()
+        }),
         ..base
     };
     let never = AtomicBool::new(false);
@@ -212,7 +219,7 @@ fn pose_free_refinement_resumes_where_it_stopped() {
     let mut collect = |p: Progress| match p {
         Progress::Phase(phase) => phases.push(phase),
         Progress::Warning(w) => warnings.push(w),
-        Progress::Step(_) => steps += 1,
+        Progress::Step(_) if phases.last() == Some(&"global refinement") => steps += 1,
         _ => {}
     };
     let resumed = reconstruct_pose_free_resumable(&scan, &config, Some(&matches), Some(&path), &mut collect, &never)

@@ -16,7 +16,6 @@ use fmov_core::pose_free::{POSE_FREE_CHECKPOINT, reconstruct_pose_free_resumable
 use fmov_core::reconstruct::{FramesProgress, Preset, Progress, reconstruct_known_poses};
 use fmov_core::scan::{Scan, write_poses_in};
 use fmov_core::texturing::{PhotoFrames, TextureError, texture_mesh};
-use fmov_core::train::data::Normalisation;
 use fmov_core::train::trainer::StepStats;
 use nalgebra::Isometry3;
 use std::path::PathBuf;
@@ -286,13 +285,19 @@ fn run_reconstruction(
         pose_free_config.steps_per_group = request.steps;
     }
     let refine_steps = pose_free_config.refine_train.steps;
-    let mut refining = false;
+    let fit_steps = pose_free_config.surface_fit.as_ref().map(|c| c.steps);
+    // Pose-free phases with a known number of steps: the refinement and the surface fit after it.
+    let mut phase_steps = None;
     let mut progress = |p: Progress| {
         controls.wait_while_paused();
         if let Progress::Phase(name) = &p {
-            refining = *name == "global refinement";
+            phase_steps = match *name {
+                "global refinement" => Some(refine_steps),
+                "surface fit" => fit_steps,
+                _ => None,
+            };
         }
-        let total = if refining { Some(refine_steps) } else { total_steps };
+        let total = phase_steps.or(total_steps);
         if let (Progress::Step(s), Some(total)) = (&p, total) {
             let _ = tx.send(Event::Progress { done: s.step + 1, total });
         }
@@ -332,7 +337,7 @@ fn run_reconstruction(
             let _ = tx.send(Event::Phase("baking the texture".into()));
             let trusted = r.trusted_poses();
             let frames = PhotoFrames { scan, poses: &trusted };
-            bake(texture_mesh(&r.fields, &r.mesh, &Normalisation::IDENTITY, TEXTURE_SIZE, Some(&frames)), folder, tx);
+            bake(texture_mesh(&r.fields, &r.mesh, &r.normalisation, TEXTURE_SIZE, Some(&frames)), folder, tx);
             let diagnosis = Diagnosis {
                 lost_frames: r.lost_frames(),
                 held_frames: r.held_frames(),

@@ -2,6 +2,7 @@
 //! progressive training with the Pose MLP, the match loss and shape resets, then virtual -> real by
 //! RANSAC EPnP and a global refinement with per-frame 6-DoF poses in the real camera.
 
+pub mod bundle;
 pub mod cameras;
 pub mod checkpoint;
 pub mod diagnose;
@@ -144,6 +145,16 @@ pub struct PoseFreeConfig {
     /// default: with 0.15 the gelatin box's turns came out right (and its AUC_ATE went from 4.40 to
     /// 6.97 without the guard), but the seed-4 sugar box's gap-1 turns 27 % too large (README).
     pub pose_graph_depth_uncertainty: Option<f64>,
+    /// After the refinement, the poses are bundle-adjusted on the matches alone (`bundle`): every
+    /// point matched into several frames gets its own depth, so the surface the refinement measured
+    /// the matches on no longer trades against the turn. Off: the "no bundle adjustment" ablation.
+    pub bundle_adjust: bool,
+    pub bundle: bundle::BundleConfig,
+    /// After the bundle adjustment, the fields are trained afresh with the adjusted poses held
+    /// fixed, as with known poses (None: the mesh is the refinement's). The refinement's surface was
+    /// fitted to its own poses, whose turn it traded against (the seed-4 cracker box: 3.49 mm
+    /// HD_RMSE, 1.18 mm fitted afresh to the adjusted poses).
+    pub surface_fit: Option<TrainConfig>,
     /// EPnP inlier threshold, pixels.
     pub pnp_threshold_px: f64,
     /// A frame whose silhouette IoU with its mask falls below this is reported as lost.
@@ -248,6 +259,9 @@ impl Default for PoseFreeConfig {
             pose_graph_guard: None,
             pose_graph_guard_loops: 6,
             pose_graph_depth_uncertainty: None,
+            bundle_adjust: true,
+            bundle: bundle::BundleConfig::default(),
+            surface_fit: Some(crate::reconstruct::Preset::Default.config()),
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
             lost_coverage: 0.85,
@@ -321,8 +335,10 @@ pub struct PoseFreeResult {
     /// The refinement ended on a blurred surface ([`PoseFreeConfig::blurred_inv_s`]; never without
     /// a refinement, whose progressive training ends soft after a shape reset).
     pub blurred_surface: bool,
-    /// The trained fields (the mesh's units), for baking a texture or re-meshing.
+    /// The trained fields, for baking a texture or re-meshing; `normalisation` maps their unit
+    /// sphere to the mesh's units (the identity unless the surface was fitted afresh).
     pub fields: Fields,
+    pub normalisation: Normalisation,
 }
 
 impl PoseFreeResult {
@@ -702,6 +718,7 @@ pub fn reconstruct_pose_free_resumable(
     // Global refinement w.r.t. the real camera: 6-DoF per frame, all frames.
     let mut poses: Vec<Option<Isometry3<f64>>> = real.iter().map(|r| r.map(|r| r.pose)).collect();
     let mut final_trainer = trainer;
+    let mut adjusted_poses = false;
     if config.refine {
         progress(Progress::Phase("global refinement"));
         let t3 = Instant::now();
@@ -809,6 +826,33 @@ pub fn reconstruct_pose_free_resumable(
         // The held frames follow where their neighbours' refinement went.
         poses = between_neighbours(&poses, &unmatched);
         phases.push(PhaseTime { phase: "global refinement", wall_s: t3.elapsed().as_secs_f64() });
+        if config.bundle_adjust && !pair_rays.is_empty() {
+            adjusted_poses = true;
+            progress(Progress::Phase("bundle adjustment"));
+            let t = Instant::now();
+            match bundle::bundle_adjust(&poses, &pair_rays, focal, first, &config.bundle) {
+                Some((adjusted, report)) => {
+                    progress(Progress::Warning(format!(
+                        "bundle adjustment on {} points ({} matches): median reprojection error {:.2} -> {:.2} px in {} iterations; the frames turned by {:.1} degrees in the median ({:.1} at most)",
+                        report.points,
+                        report.observations,
+                        report.median_px_before,
+                        report.median_px_after,
+                        report.iterations,
+                        report.moved_median_deg,
+                        report.moved_max_deg
+                    )));
+                    poses = adjusted;
+                }
+                None => {
+                    adjusted_poses = false;
+                    progress(Progress::Warning(
+                        "bundle adjustment skipped: no point is matched into two or more other frames".into(),
+                    ));
+                }
+            }
+            phases.push(PhaseTime { phase: "bundle adjustment", wall_s: t.elapsed().as_secs_f64() });
+        }
     }
     let sharpness = final_trainer.fields.inv_s();
     let blurred_surface = config.refine && sharpness < config.blurred_inv_s;
@@ -818,9 +862,26 @@ pub fn reconstruct_pose_free_resumable(
             config.blurred_inv_s
         )));
     }
+    // The surface fitted afresh to the adjusted poses, held fixed.
+    let mut normalisation = IDENTITY;
+    let mut mesh_trainer = final_trainer;
+    if let (true, Some(fit)) = (adjusted_poses, &config.surface_fit) {
+        progress(Progress::Phase("surface fit"));
+        let t = Instant::now();
+        let fixed = fill_missing(&poses);
+        let norm = data.normalisation(&fixed)?;
+        let frames = fixed.iter().map(|p| RayFrame::new(p, &norm)).collect();
+        let mut fit = fit.clone();
+        fit.seed = config.seed;
+        let trained = crate::reconstruct::train_with_poses(data.clone(), frames, fit, None, progress, cancel)?;
+        samples += trained.samples;
+        normalisation = norm;
+        mesh_trainer = trained.trainer;
+        phases.push(PhaseTime { phase: "surface fit", wall_s: t.elapsed().as_secs_f64() });
+    }
     progress(Progress::Phase("meshing"));
     let t4 = Instant::now();
-    let mut mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
+    let mut mesh = extract_coloured_mesh(&mesh_trainer, &normalisation)?;
     mesh.unit = Some(LengthUnit::Arbitrary); // monocular: the scale is unknown
 
     // Its own generator: a run resumed in the refinement has not drawn EPnP's points.
@@ -848,8 +909,12 @@ pub fn reconstruct_pose_free_resumable(
         })
         .collect();
     phases.push(PhaseTime { phase: "meshing", wall_s: t4.elapsed().as_secs_f64() });
-    let train_s =
-        progressive_s + phases.iter().filter(|p| p.phase == "global refinement").map(|p| p.wall_s).sum::<f64>();
+    let train_s = progressive_s
+        + phases
+            .iter()
+            .filter(|p| p.phase == "global refinement" || p.phase == "surface fit")
+            .map(|p| p.wall_s)
+            .sum::<f64>();
     if let Some(path) = checkpoint {
         checkpoint::remove(path);
     }
@@ -865,7 +930,8 @@ pub fn reconstruct_pose_free_resumable(
         skipped_frames,
         matches_used,
         blurred_surface,
-        fields: final_trainer.fields,
+        fields: mesh_trainer.fields,
+        normalisation,
     })
 }
 

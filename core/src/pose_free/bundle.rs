@@ -1,0 +1,610 @@
+//! Bundle adjustment of the refined poses on the matches alone, after the global refinement.
+//!
+//! The refinement's match loss measures each match on the trained surface, so a surface that is a
+//! little too deep or too flat trades against the turn (the seed-4 cracker box's steps came out
+//! 5-10 % too large or too small with 300+ matches per pair). Here the surface is left out: every
+//! point of a frame that is matched into two or more other frames (a KLT track, or a SIFT keypoint
+//! matched into several frames: its pixel is the same in each of its pairs) is one 3D point with its
+//! own depth along its ray, and the poses and those depths are fitted together to the matches'
+//! reprojection errors, as in structure from motion. Three or more views of one point fix its depth
+//! and the turn together, which two views (and a surface fitted to two-view evidence) cannot.
+//!
+//! Levenberg-Marquardt with the depths eliminated by the Schur complement, a Huber loss on each
+//! match (pixels), a weak prior that keeps each consecutive pair's relative rotation near where the
+//! refinement put it (so a frame with few matches follows its neighbours rather than the noise), a
+//! weak prior on the translations (the object's centre stays where the masks put it; it also fixes
+//! the scale), and one frame held (the frame of the reconstruction). Jacobians are analytic and
+//! checked against finite differences in the tests below.
+
+use crate::train::trainer::PairRays;
+use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Translation3, UnitQuaternion, Vector2, Vector3};
+use std::collections::HashMap;
+
+/// Settings of [`bundle_adjust`].
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct BundleConfig {
+    /// Huber scale of a match's reprojection error, pixels.
+    pub huber_px: f64,
+    /// Width of the prior on each consecutive pair's relative rotation, degrees.
+    pub chain_sigma_deg: f64,
+    /// Width of the prior on each frame's translation, as a fraction of the median camera distance.
+    pub translation_sigma: f64,
+    /// A point is kept when it is matched into at least this many other frames.
+    pub min_observations: usize,
+    pub iterations: usize,
+}
+
+impl Default for BundleConfig {
+    fn default() -> Self {
+        Self { huber_px: 1.0, chain_sigma_deg: 1.0, translation_sigma: 0.0163, min_observations: 2, iterations: 30 }
+    }
+}
+
+/// What a bundle adjustment did.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BundleReport {
+    pub points: usize,
+    pub observations: usize,
+    /// Median reprojection error over all observations, pixels, before and after.
+    pub median_px_before: f64,
+    pub median_px_after: f64,
+    pub iterations: usize,
+    /// How far the frames' rotations moved, degrees.
+    pub moved_median_deg: f64,
+    pub moved_max_deg: f64,
+}
+
+/// One match of a point into another frame.
+struct Observation {
+    point: usize,
+    host: usize,
+    target: usize,
+    /// The host pixel's ray (normalised image plane, z = 1) and the target's normalised pixel.
+    ray: Vector3<f64>,
+    seen: Vector2<f64>,
+}
+
+/// The reprojection residual of one observation (pixels) and its Jacobians: with respect to the
+/// host's and the target's pose (left corrections: rotation omega, then translation v) and to the
+/// point's depth along the host's ray.
+struct Linearised {
+    r: Vector2<f64>,
+    host: nalgebra::SMatrix<f64, 2, 6>,
+    target: nalgebra::SMatrix<f64, 2, 6>,
+    depth: Vector2<f64>,
+}
+
+/// The target-camera point of `ray` at `depth` in the host camera, through the object frame.
+fn transfer(host: &Isometry3<f64>, target: &Isometry3<f64>, ray: &Vector3<f64>, depth: f64) -> Vector3<f64> {
+    let object = host.inverse_transform_point(&(ray * depth).into());
+    target.transform_point(&object).coords
+}
+
+fn residual(host: &Isometry3<f64>, target: &Isometry3<f64>, o: &Observation, depth: f64, focal: f64) -> Vector2<f64> {
+    let x = transfer(host, target, &o.ray, depth);
+    focal * (Vector2::new(x.x / x.z, x.y / x.z) - o.seen)
+}
+
+fn linearise(host: &Isometry3<f64>, target: &Isometry3<f64>, o: &Observation, depth: f64, focal: f64) -> Linearised {
+    let (ra, rb) = (host.rotation.to_rotation_matrix().into_inner(), target.rotation.to_rotation_matrix().into_inner());
+    let q = o.ray * depth - host.translation.vector;
+    let y = ra.transpose() * q;
+    let x = rb * y + target.translation.vector;
+    let r = focal * (Vector2::new(x.x / x.z, x.y / x.z) - o.seen);
+    let z = x.z;
+    #[rustfmt::skip]
+    let p = nalgebra::SMatrix::<f64, 2, 3>::new(
+        focal / z, 0.0, -focal * x.x / (z * z),
+        0.0, focal / z, -focal * x.y / (z * z),
+    );
+    let rab = rb * ra.transpose();
+    let mut jh = nalgebra::SMatrix::<f64, 2, 6>::zeros();
+    jh.fixed_view_mut::<2, 3>(0, 0).copy_from(&(p * rab * q.cross_matrix()));
+    jh.fixed_view_mut::<2, 3>(0, 3).copy_from(&(-p * rab));
+    let mut jt = nalgebra::SMatrix::<f64, 2, 6>::zeros();
+    jt.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-p * (rb * y).cross_matrix()));
+    jt.fixed_view_mut::<2, 3>(0, 3).copy_from(&p);
+    Linearised { r, host: jh, target: jt, depth: p * (rab * o.ray) }
+}
+
+/// A pose moved by the left correction (omega, v): R <- exp(omega) R, t <- t + v.
+fn corrected(pose: &Isometry3<f64>, d: &[f64]) -> Isometry3<f64> {
+    let rot = UnitQuaternion::from_scaled_axis(Vector3::new(d[0], d[1], d[2]));
+    Isometry3::from_parts(
+        Translation3::from(pose.translation.vector + Vector3::new(d[3], d[4], d[5])),
+        rot * pose.rotation,
+    )
+}
+
+/// The chain prior's residual between consecutive frames: how far their relative rotation has turned
+/// from the reference one (axis-angle, radians).
+fn chain_residual(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, reference: &UnitQuaternion<f64>) -> Vector3<f64> {
+    (b * a.inverse() * reference.inverse()).scaled_axis()
+}
+
+/// Linear triangulation of a point's depth along its host ray from all its observations.
+fn triangulate(poses: &[Isometry3<f64>], obs: &[&Observation]) -> Option<f64> {
+    let (mut num, mut den) = (0.0, 0.0);
+    for o in obs {
+        let (host, target) = (&poses[o.host], &poses[o.target]);
+        // X(d) = d m + c in the target camera.
+        let rab = target.rotation * host.rotation.inverse();
+        let m = rab * o.ray;
+        let c = target.translation.vector - rab * host.translation.vector;
+        for (k, seen) in [o.seen.x, o.seen.y].into_iter().enumerate() {
+            let a = seen * m.z - m[k];
+            let b = c[k] - seen * c.z;
+            num += a * b;
+            den += a * a;
+        }
+    }
+    (den > 1e-18).then(|| num / den)
+}
+
+/// A point: its host frame and the bits of its normalised pixel there (exact: a track's start, or
+/// a keypoint, has the same pixel in each of its pairs).
+type PointKey = (usize, u64, u64);
+
+/// Where a point was seen: the target frame, the host ray, the target's normalised pixel.
+type Sighting = (usize, Vector3<f64>, Vector2<f64>);
+
+/// Gathers the points (a host frame's pixel matched into at least `min_observations` frames) from
+/// the pairs whose frames both have a pose.
+fn observations(pairs: &[PairRays], has_pose: &[bool], min_observations: usize) -> (Vec<Observation>, usize) {
+    let mut points: HashMap<PointKey, Vec<Sighting>> = HashMap::new();
+    for pair in pairs.iter().filter(|p| has_pose[p.a] && has_pose[p.b]) {
+        for m in &pair.points {
+            let key = (pair.a, m.norm_a[0].to_bits(), m.norm_a[1].to_bits());
+            let ray = Vector3::new(m.norm_a[0], m.norm_a[1], 1.0);
+            points.entry(key).or_default().push((pair.b, ray, Vector2::new(m.norm_b[0], m.norm_b[1])));
+        }
+    }
+    // A fixed order: the map's is random, and the solve must not depend on it.
+    let mut keys: Vec<_> = points.iter().filter(|(_, v)| v.len() >= min_observations).map(|(k, _)| *k).collect();
+    keys.sort_unstable();
+    let mut out = Vec::new();
+    for (point, key) in keys.iter().enumerate() {
+        for &(target, ray, seen) in &points[key] {
+            out.push(Observation { point, host: key.0, target, ray, seen });
+        }
+    }
+    (out, keys.len())
+}
+
+/// Adjusts `poses` (object -> camera, normalised image coordinates scaled by `focal` to pixels) to
+/// the matches in `pairs`, holding frame `fixed`. Frames without a pose stay without one. None when
+/// there are no points to adjust on.
+pub fn bundle_adjust(
+    poses: &[Option<Isometry3<f64>>],
+    pairs: &[PairRays],
+    focal: f64,
+    fixed: usize,
+    config: &BundleConfig,
+) -> Option<(Vec<Option<Isometry3<f64>>>, BundleReport)> {
+    let n = poses.len();
+    let has_pose: Vec<bool> = poses.iter().map(Option::is_some).collect();
+    let (obs, point_count) = observations(pairs, &has_pose, config.min_observations.max(1));
+    if obs.is_empty() {
+        return None;
+    }
+    let start: Vec<Isometry3<f64>> = poses.iter().map(|p| p.unwrap_or_else(Isometry3::identity)).collect();
+    let mut distances: Vec<f64> = poses.iter().flatten().map(|p| p.translation.vector.norm()).collect();
+    distances.sort_by(f64::total_cmp);
+    let scale = distances[distances.len() / 2].max(1e-9);
+
+    // Depths by triangulation; points behind a camera or absurdly far are dropped.
+    let mut by_point: Vec<Vec<&Observation>> = (0..point_count).map(|_| Vec::new()).collect();
+    obs.iter().for_each(|o| by_point[o.point].push(o));
+    let depths: Vec<Option<f64>> = by_point
+        .iter()
+        .map(|o| triangulate(&start, o).filter(|&d| d > 0.2 * scale && d < 5.0 * scale && d.is_finite()))
+        .collect();
+    let mut index = vec![usize::MAX; point_count];
+    let mut depth = Vec::new();
+    for (p, d) in depths.iter().enumerate() {
+        if let Some(d) = d {
+            index[p] = depth.len();
+            depth.push(*d);
+        }
+    }
+    let obs: Vec<Observation> = obs
+        .into_iter()
+        .filter(|o| index[o.point] != usize::MAX)
+        .map(|o| Observation { point: index[o.point], ..o })
+        .collect();
+    if obs.is_empty() {
+        return None;
+    }
+    let points = depth.len();
+
+    // The pose blocks solved for: every frame with a pose but the held one.
+    let mut block = vec![usize::MAX; n];
+    let mut blocks = 0;
+    for f in (0..n).filter(|&f| has_pose[f] && f != fixed) {
+        block[f] = blocks;
+        blocks += 1;
+    }
+    let chain: Vec<(usize, usize, UnitQuaternion<f64>)> = (1..n)
+        .filter(|&f| has_pose[f - 1] && has_pose[f])
+        .map(|f| (f - 1, f, start[f].rotation * start[f - 1].rotation.inverse()))
+        .collect();
+    let chain_w = 1.0 / config.chain_sigma_deg.to_radians().powi(2);
+    let t_w = 1.0 / (config.translation_sigma * scale).powi(2);
+    let huber = config.huber_px;
+
+    let cost = |poses: &[Isometry3<f64>], depth: &[f64]| -> f64 {
+        let data: f64 = obs
+            .iter()
+            .map(|o| {
+                let e = residual(&poses[o.host], &poses[o.target], o, depth[o.point], focal).norm();
+                if e < huber { 0.5 * e * e } else { huber * (e - 0.5 * huber) }
+            })
+            .sum();
+        let chain_cost: f64 = chain
+            .iter()
+            .map(|(a, b, r)| 0.5 * chain_w * chain_residual(&poses[*a].rotation, &poses[*b].rotation, r).norm_squared())
+            .sum();
+        let t_cost: f64 = (0..n)
+            .filter(|&f| has_pose[f])
+            .map(|f| 0.5 * t_w * (poses[f].translation.vector - start[f].translation.vector).norm_squared())
+            .sum();
+        data + chain_cost + t_cost
+    };
+    let median_px = |poses: &[Isometry3<f64>], depth: &[f64]| {
+        let mut e: Vec<f64> =
+            obs.iter().map(|o| residual(&poses[o.host], &poses[o.target], o, depth[o.point], focal).norm()).collect();
+        e.sort_by(f64::total_cmp);
+        e[e.len() / 2]
+    };
+
+    let mut current = start.clone();
+    let mut c = cost(&current, &depth);
+    let median_px_before = median_px(&current, &depth);
+    let mut lambda = 1e-3;
+    let mut iterations = 0;
+    let dim = 6 * blocks;
+    for _ in 0..config.iterations {
+        iterations += 1;
+        // Normal equations: pose blocks (dense), depths (diagonal) and their coupling per point.
+        let mut hpp = DMatrix::<f64>::zeros(dim, dim);
+        let mut gp = DVector::<f64>::zeros(dim);
+        let mut hdd = vec![0.0; points];
+        let mut gd = vec![0.0; points];
+        // Per point: its coupling to each pose block it touches.
+        let mut coupling: Vec<Vec<(usize, nalgebra::SVector<f64, 6>)>> = vec![Vec::new(); points];
+        for o in &obs {
+            let l = linearise(&current[o.host], &current[o.target], o, depth[o.point], focal);
+            let e = l.r.norm();
+            let w = if e < huber { 1.0 } else { huber / e.max(1e-12) };
+            hdd[o.point] += w * l.depth.norm_squared();
+            gd[o.point] += w * l.depth.dot(&l.r);
+            for (frame, j) in [(o.host, &l.host), (o.target, &l.target)] {
+                let Some(bi) = (block[frame] != usize::MAX).then_some(block[frame]) else { continue };
+                let g = w * j.transpose() * l.r;
+                gp.rows_mut(6 * bi, 6).zip_apply(&g, |a, b| *a += b);
+                let hd = w * j.transpose() * l.depth;
+                match coupling[o.point].iter_mut().find(|(b, _)| *b == bi) {
+                    Some((_, v)) => *v += hd,
+                    None => coupling[o.point].push((bi, hd)),
+                }
+                for (frame2, j2) in [(o.host, &l.host), (o.target, &l.target)] {
+                    if block[frame2] == usize::MAX {
+                        continue;
+                    }
+                    let h = w * j.transpose() * j2;
+                    let mut v = hpp.view_mut((6 * bi, 6 * block[frame2]), (6, 6));
+                    v += h;
+                }
+            }
+        }
+        for (a, b, r) in &chain {
+            let e = chain_residual(&current[*a].rotation, &current[*b].rotation, r);
+            let rel = (current[*b].rotation * current[*a].rotation.inverse()).to_rotation_matrix().into_inner();
+            // e(omega_a, omega_b) ~ e + omega_b - rel omega_a.
+            let terms = [(*b, Matrix3::identity()), (*a, -rel)];
+            for (f, j) in &terms {
+                let Some(bi) = (block[*f] != usize::MAX).then_some(block[*f]) else { continue };
+                let g = chain_w * j.transpose() * e;
+                gp.rows_mut(6 * bi, 3).zip_apply(&g, |x, y| *x += y);
+                for (f2, j2) in &terms {
+                    if block[*f2] == usize::MAX {
+                        continue;
+                    }
+                    let mut v = hpp.view_mut((6 * bi, 6 * block[*f2]), (3, 3));
+                    v += chain_w * j.transpose() * j2;
+                }
+            }
+        }
+        for f in (0..n).filter(|&f| block[f] != usize::MAX) {
+            let bi = block[f];
+            let dt = current[f].translation.vector - start[f].translation.vector;
+            gp.rows_mut(6 * bi + 3, 3).zip_apply(&(t_w * dt), |x, y| *x += y);
+            for k in 3..6 {
+                hpp[(6 * bi + k, 6 * bi + k)] += t_w;
+            }
+        }
+
+        // Levenberg-Marquardt on the reduced (pose) system.
+        let mut accepted = false;
+        while lambda < 1e8 {
+            let hdd_l: Vec<f64> = hdd.iter().map(|h| h * (1.0 + lambda) + 1e-12).collect();
+            let mut reduced = hpp.clone();
+            for i in 0..dim {
+                reduced[(i, i)] += lambda * hpp[(i, i)] + 1e-9;
+            }
+            let mut g = gp.clone();
+            for (p, c) in coupling.iter().enumerate() {
+                for (bi, u) in c {
+                    g.rows_mut(6 * bi, 6).zip_apply(&(u * (gd[p] / hdd_l[p])), |x, y| *x -= y);
+                    for (bj, v) in c {
+                        let mut m = reduced.view_mut((6 * bi, 6 * bj), (6, 6));
+                        m -= u * v.transpose() / hdd_l[p];
+                    }
+                }
+            }
+            let Some(chol) = reduced.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let dp = -chol.solve(&g);
+            let mut trial = current.clone();
+            for f in (0..n).filter(|&f| block[f] != usize::MAX) {
+                let d: Vec<f64> = dp.rows(6 * block[f], 6).iter().copied().collect();
+                trial[f] = corrected(&current[f], &d);
+            }
+            let trial_depth: Vec<f64> = (0..points)
+                .map(|p| {
+                    let coupled: f64 = coupling[p].iter().map(|(bi, u)| u.dot(&dp.fixed_rows::<6>(6 * bi))).sum();
+                    depth[p] - (gd[p] + coupled) / hdd_l[p]
+                })
+                .collect();
+            let tc = cost(&trial, &trial_depth);
+            if tc.is_finite() && tc < c {
+                let gain = (c - tc) / c.max(1e-12);
+                current = trial;
+                depth = trial_depth;
+                c = tc;
+                lambda = (lambda / 3.0).max(1e-7);
+                accepted = gain > 1e-7;
+                break;
+            }
+            lambda *= 5.0;
+        }
+        if !accepted {
+            break;
+        }
+    }
+
+    // The held frame fixed the solve's gauge, not the reconstruction's frame: the trained surface
+    // is where the refined poses put it, so the adjusted trajectory is moved back onto them as a
+    // whole (the rigid change of object frame that brings it nearest to them).
+    let current = regauged(&current, &start, &has_pose);
+    let mut moved: Vec<f64> = (0..n)
+        .filter(|&f| has_pose[f])
+        .map(|f| (current[f].rotation * start[f].rotation.inverse()).angle().to_degrees())
+        .collect();
+    moved.sort_by(f64::total_cmp);
+    let report = BundleReport {
+        points,
+        observations: obs.len(),
+        median_px_before,
+        median_px_after: median_px(&current, &depth),
+        iterations,
+        moved_median_deg: moved[moved.len() / 2],
+        moved_max_deg: moved.last().copied().unwrap_or(0.0),
+    };
+    let adjusted = (0..n).map(|f| has_pose[f].then_some(current[f])).collect();
+    Some((adjusted, report))
+}
+
+/// `adjusted` composed with the change of object frame G that brings it nearest to `reference`
+/// (T_f G ~ T_ref_f over the frames with a pose): the mean of the rotations' differences, then the
+/// translation in least squares.
+fn regauged(adjusted: &[Isometry3<f64>], reference: &[Isometry3<f64>], has_pose: &[bool]) -> Vec<Isometry3<f64>> {
+    let frames: Vec<usize> = (0..adjusted.len()).filter(|&f| has_pose[f]).collect();
+    if frames.is_empty() {
+        return adjusted.to_vec();
+    }
+    let sum: Matrix3<f64> = frames
+        .iter()
+        .map(|&f| (adjusted[f].rotation.inverse() * reference[f].rotation).to_rotation_matrix().into_inner())
+        .sum();
+    let rotation = UnitQuaternion::from_matrix(&(sum / frames.len() as f64));
+    let shift: Vector3<f64> = frames
+        .iter()
+        .map(|&f| adjusted[f].rotation.inverse() * (reference[f].translation.vector - adjusted[f].translation.vector))
+        .sum::<Vector3<f64>>()
+        / frames.len() as f64;
+    // With G = (rotation, shift): T_f G x = R_f (rotation x + shift) + t_f.
+    let g = Isometry3::from_parts(Translation3::from(shift), rotation);
+    adjusted.iter().map(|t| t * g).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::trainer::MatchEnds;
+    use rand::{Rng, SeedableRng};
+
+    fn pose(angle_deg: f64, axis: Vector3<f64>, t: Vector3<f64>) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::from(t),
+            UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle_deg.to_radians()),
+        )
+    }
+
+    fn observation() -> (Isometry3<f64>, Isometry3<f64>, Observation, f64) {
+        let host = pose(20.0, Vector3::new(0.3, 1.0, 0.1), Vector3::new(0.02, -0.01, 2.0));
+        let target = pose(27.0, Vector3::new(0.2, 1.0, -0.1), Vector3::new(-0.01, 0.03, 2.1));
+        let o = Observation {
+            point: 0,
+            host: 0,
+            target: 1,
+            ray: Vector3::new(0.05, -0.03, 1.0),
+            seen: Vector2::new(0.01, 0.02),
+        };
+        (host, target, o, 1.9)
+    }
+
+    #[test]
+    fn reprojection_jacobians_match_finite_differences() {
+        let (host, target, o, depth) = observation();
+        let focal = 600.0;
+        let l = linearise(&host, &target, &o, depth, focal);
+        assert!((l.r - residual(&host, &target, &o, depth, focal)).norm() < 1e-9);
+        let h = 1e-6;
+        for k in 0..6 {
+            let mut d = [0.0; 6];
+            d[k] = h;
+            let mut m = [0.0; 6];
+            m[k] = -h;
+            let fd_host = (residual(&corrected(&host, &d), &target, &o, depth, focal)
+                - residual(&corrected(&host, &m), &target, &o, depth, focal))
+                / (2.0 * h);
+            let fd_target = (residual(&host, &corrected(&target, &d), &o, depth, focal)
+                - residual(&host, &corrected(&target, &m), &o, depth, focal))
+                / (2.0 * h);
+            assert!((fd_host - l.host.column(k)).norm() < 1e-4 * (1.0 + fd_host.norm()), "host {k}");
+            assert!((fd_target - l.target.column(k)).norm() < 1e-4 * (1.0 + fd_target.norm()), "target {k}");
+        }
+        let fd_depth = (residual(&host, &target, &o, depth + h, focal)
+            - residual(&host, &target, &o, depth - h, focal))
+            / (2.0 * h);
+        assert!((fd_depth - l.depth).norm() < 1e-4 * (1.0 + fd_depth.norm()));
+    }
+
+    #[test]
+    fn the_chain_prior_jacobian_matches_finite_differences() {
+        let a = UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.5, -0.2));
+        let b = UnitQuaternion::from_scaled_axis(Vector3::new(0.15, 0.58, -0.18));
+        // A reference near the current relative rotation: the prior's working range.
+        let reference = UnitQuaternion::from_scaled_axis(Vector3::new(0.003, 0.004, -0.002)) * b * a.inverse();
+        let rel = (b * a.inverse()).to_rotation_matrix().into_inner();
+        let h = 1e-6;
+        for k in 0..3 {
+            let mut d = Vector3::zeros();
+            d[k] = h;
+            let step = |v: Vector3<f64>, q: &UnitQuaternion<f64>| UnitQuaternion::from_scaled_axis(v) * q;
+            let fd_b = (chain_residual(&a, &step(d, &b), &reference) - chain_residual(&a, &step(-d, &b), &reference))
+                / (2.0 * h);
+            let fd_a = (chain_residual(&step(d, &a), &b, &reference) - chain_residual(&step(-d, &a), &b, &reference))
+                / (2.0 * h);
+            // The linearisation drops the log's Jacobian, which is the identity to first order in
+            // the (small) residual.
+            assert!((fd_b - Vector3::ith(k, 1.0)).norm() < 0.02, "b {k}: {fd_b}");
+            assert!((fd_a + rel.column(k)).norm() < 0.02, "a {k}: {fd_a}");
+        }
+    }
+
+    /// Degrees between frame f's rotation relative to frame 0 and the truth's: blind to a change of
+    /// object frame, which the adjustment chooses to keep the trained surface in place.
+    fn relative_error(poses: &[Option<Isometry3<f64>>], truth: &[Isometry3<f64>], f: usize) -> f64 {
+        let (Some(p), Some(p0)) = (poses[f], poses[0]) else { return f64::INFINITY };
+        let (r, r0) = (p.rotation * p0.rotation.inverse(), truth[f].rotation * truth[0].rotation.inverse());
+        (r * r0.inverse()).angle().to_degrees()
+    }
+
+    /// A textured box turning in front of the camera, its points seen in the next frames, matched
+    /// with noise; the poses start a few degrees off (a drift that grows along the scan).
+    fn scene(noise_px: f64, seed: u64) -> (Vec<Isometry3<f64>>, Vec<PairRays>, f64) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let focal = 600.0;
+        let frames = 24;
+        let truth: Vec<Isometry3<f64>> = (0..frames)
+            .map(|f| pose(4.0 * f as f64, Vector3::new(0.2, 1.0, 0.1), Vector3::new(0.0, 0.0, 0.6)))
+            .collect();
+        let points: Vec<Vector3<f64>> = (0..400)
+            .map(|_| {
+                Vector3::new(rng.random_range(-0.1..0.1), rng.random_range(-0.06..0.06), rng.random_range(-0.04..0.04))
+            })
+            .collect();
+        let project = |p: &Isometry3<f64>, x: &Vector3<f64>| {
+            let c = p.transform_point(&(*x).into());
+            [c.x / c.z, c.y / c.z]
+        };
+        let mut pairs = Vec::new();
+        for a in 0..frames {
+            for b in a + 1..(a + 6).min(frames) {
+                let mut ends = Vec::new();
+                for x in &points {
+                    let (ua, ub) = (project(&truth[a], x), project(&truth[b], x));
+                    let mut noisy = |u: [f64; 2]| {
+                        [
+                            u[0] + rng.random_range(-1.0..1.0) * noise_px / focal,
+                            u[1] + rng.random_range(-1.0..1.0) * noise_px / focal,
+                        ]
+                    };
+                    // The host pixel is the same in every pair of this point (as a track's start).
+                    let na = ua;
+                    ends.push(MatchEnds {
+                        dir_a: Vector3::zeros(),
+                        dir_b: Vector3::zeros(),
+                        norm_a: na,
+                        norm_b: noisy(ub),
+                    });
+                }
+                pairs.push(PairRays { a, b, points: ends, loop_closure: false });
+            }
+        }
+        (truth, pairs, focal)
+    }
+
+    #[test]
+    fn a_drifting_trajectory_is_pulled_back_onto_the_matches() {
+        let (truth, pairs, focal) = scene(0.3, 7);
+        // Each step turned 10 % too far about the true axis: the drift progressive training leaves.
+        let start: Vec<Option<Isometry3<f64>>> = (0..truth.len())
+            .map(|f| Some(pose(4.4 * f as f64, Vector3::new(0.2, 1.0, 0.1), Vector3::new(0.0, 0.0, 0.6))))
+            .collect();
+        let err = |poses: &[Option<Isometry3<f64>>]| {
+            (0..truth.len()).map(|f| relative_error(poses, &truth, f)).fold(0.0, f64::max)
+        };
+        let before = err(&start);
+        let (adjusted, report) = bundle_adjust(&start, &pairs, focal, 0, &BundleConfig::default()).expect("points");
+        let after = err(&adjusted);
+        assert!(before > 9.0, "{before}");
+        assert!(after < 0.3, "worst rotation error {after} degrees (before {before}), {report:?}");
+        assert!(report.median_px_after < report.median_px_before);
+        assert!(report.median_px_after < 0.5, "{report:?}");
+    }
+
+    #[test]
+    fn frames_without_matches_follow_their_neighbours() {
+        let (truth, mut pairs, focal) = scene(0.3, 8);
+        // Frames 10-12 have no matches at all.
+        pairs.retain(|p| !(10..=12).contains(&p.a) && !(10..=12).contains(&p.b));
+        // The same drift as above: the matched frames are pulled back, the unmatched ones carried
+        // along by the chain prior (they keep their 4.4-degree steps), and the frames after the gap
+        // are tied to those before it only through them: they may be off by what the gap's steps were.
+        let start: Vec<Option<Isometry3<f64>>> = (0..truth.len())
+            .map(|f| Some(pose(4.4 * f as f64, Vector3::new(0.2, 1.0, 0.1), Vector3::new(0.0, 0.0, 0.6))))
+            .collect();
+        let (adjusted, _) = bundle_adjust(&start, &pairs, focal, 0, &BundleConfig::default()).expect("points");
+        for f in 0..truth.len() {
+            let e = relative_error(&adjusted, &truth, f);
+            let limit = if f >= 10 { 1.0 } else { 0.3 };
+            assert!(e < limit, "frame {f}: {e} degrees");
+        }
+    }
+
+    #[test]
+    fn a_change_of_object_frame_is_taken_back() {
+        let reference: Vec<Isometry3<f64>> = (0..10)
+            .map(|f| pose(5.0 * f as f64, Vector3::new(0.1, 1.0, 0.3), Vector3::new(0.01 * f as f64, 0.0, 2.0)))
+            .collect();
+        let g = pose(7.0, Vector3::new(1.0, -0.2, 0.4), Vector3::new(0.05, -0.02, 0.03));
+        let moved: Vec<Isometry3<f64>> = reference.iter().map(|t| t * g.inverse()).collect();
+        let back = regauged(&moved, &reference, &[true; 10]);
+        for (b, r) in back.iter().zip(&reference) {
+            assert!((b.rotation * r.rotation.inverse()).angle() < 1e-9);
+            assert!((b.translation.vector - r.translation.vector).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn nothing_to_adjust_on_is_none() {
+        let poses = vec![Some(Isometry3::identity()); 3];
+        assert!(bundle_adjust(&poses, &[], 600.0, 0, &BundleConfig::default()).is_none());
+    }
+}
