@@ -358,6 +358,10 @@ impl PoseFreeResult {
 }
 
 const IDENTITY: Normalisation = Normalisation::IDENTITY;
+/// A bundle adjustment whose poses leave the matches further off than this (pixels, median) is not
+/// kept: the matcher's checks keep matches within about a pixel of one epipolar geometry, and the
+/// adjusted synthetic and Blender scans end at 0.15-0.39 px.
+const MAX_BUNDLE_MEDIAN_PX: f64 = 2.0;
 const MAX_ROLLBACKS: usize = 3;
 /// A frame with fewer matches than this to the frames trained before it has "few matches": its pose
 /// is held while its group trains, and a shape reset waits for a newest frame with more.
@@ -831,6 +835,15 @@ pub fn reconstruct_pose_free_resumable(
             progress(Progress::Phase("bundle adjustment"));
             let t = Instant::now();
             match bundle::bundle_adjust(&poses, &pair_rays, focal, first, &config.bundle) {
+                // Poses that leave the matches pixels off explain them no better than the
+                // refinement's (the shuffled test scan: 77 -> 45 px); the refinement's stay.
+                Some((_, report)) if report.median_px_after > MAX_BUNDLE_MEDIAN_PX => {
+                    adjusted_poses = false;
+                    progress(Progress::Warning(format!(
+                        "bundle adjustment not kept: its poses leave the matches {:.1} px off in the median (more than {MAX_BUNDLE_MEDIAN_PX}); the refinement's poses stay",
+                        report.median_px_after
+                    )));
+                }
                 Some((adjusted, report)) => {
                     progress(Progress::Warning(format!(
                         "bundle adjustment on {} points ({} matches): median reprojection error {:.2} -> {:.2} px in {} iterations; the frames turned by {:.1} degrees in the median ({:.1} at most)",
@@ -869,14 +882,24 @@ pub fn reconstruct_pose_free_resumable(
         progress(Progress::Phase("surface fit"));
         let t = Instant::now();
         let fixed = fill_missing(&poses);
-        let norm = data.normalisation(&fixed)?;
-        let frames = fixed.iter().map(|p| RayFrame::new(p, &norm)).collect();
         let mut fit = fit.clone();
         fit.seed = config.seed;
-        let trained = crate::reconstruct::train_with_poses(data.clone(), frames, fit, None, progress, cancel)?;
-        samples += trained.samples;
-        normalisation = norm;
-        mesh_trainer = trained.trainer;
+        let fitted = data.normalisation(&fixed).map_err(ReconstructError::from).and_then(|norm| {
+            let frames = fixed.iter().map(|p| RayFrame::new(p, &norm)).collect();
+            crate::reconstruct::train_with_poses(data.clone(), frames, fit, None, progress, cancel).map(|t| (norm, t))
+        });
+        match fitted {
+            Ok((norm, trained)) => {
+                samples += trained.samples;
+                normalisation = norm;
+                mesh_trainer = trained.trainer;
+            }
+            Err(e @ ReconstructError::Cancelled { .. }) => return Err(e),
+            // The refinement's surface is still there: a failed fit costs the better surface, not the run.
+            Err(e) => {
+                progress(Progress::Warning(format!("the surface fit failed ({e}); the refinement's surface is kept")))
+            }
+        }
         phases.push(PhaseTime { phase: "surface fit", wall_s: t.elapsed().as_secs_f64() });
     }
     progress(Progress::Phase("meshing"));
