@@ -10,11 +10,13 @@
 //! and the turn together, which two views (and a surface fitted to two-view evidence) cannot.
 //!
 //! Levenberg-Marquardt with the depths eliminated by the Schur complement, a Huber loss on each
-//! match (pixels), a weak prior that keeps each consecutive pair's relative rotation near where the
-//! refinement put it (so a frame with few matches follows its neighbours rather than the noise), a
-//! weak prior on the translations (the object's centre stays where the masks put it; it also fixes
-//! the scale), and one frame held (the frame of the reconstruction). Jacobians are analytic and
-//! checked against finite differences in the tests below.
+//! match (pixels), a prior on the rotation's acceleration (a hand turns an object smoothly: each
+//! frame's turn is near the previous one's, so a frame with few matches follows its neighbours
+//! rather than the noise, without holding the turn to where the refinement left it), a weak prior
+//! on the translations (the object's centre stays where the masks put it; it also fixes the scale),
+//! and one frame held (the frame of the reconstruction). An optional prior instead keeps each
+//! consecutive pair's relative rotation near the refinement's. Jacobians are analytic and checked
+//! against finite differences in the tests below.
 
 use crate::train::trainer::PairRays;
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Translation3, UnitQuaternion, Vector2, Vector3};
@@ -26,8 +28,15 @@ use std::collections::HashMap;
 pub struct BundleConfig {
     /// Huber scale of a match's reprojection error, pixels.
     pub huber_px: f64,
-    /// Width of the prior on each consecutive pair's relative rotation, degrees.
+    /// Width of the prior on each consecutive pair's relative rotation (as the refinement left it),
+    /// degrees; 0 turns it off.
     pub chain_sigma_deg: f64,
+    /// Width of the prior on the rotation's acceleration (the change of the turn from one frame to
+    /// the next, as a rotation vector), degrees per frame squared; 0 turns it off.
+    pub accel_sigma_deg: f64,
+    /// Where the acceleration prior turns from quadratic to linear, in its widths: a real jerk of the
+    /// hand costs little more than a small one.
+    pub accel_huber: f64,
     /// Width of the prior on each frame's translation, as a fraction of the median camera distance.
     pub translation_sigma: f64,
     /// A point is kept when it is matched into at least this many other frames.
@@ -37,7 +46,15 @@ pub struct BundleConfig {
 
 impl Default for BundleConfig {
     fn default() -> Self {
-        Self { huber_px: 1.0, chain_sigma_deg: 1.0, translation_sigma: 0.0163, min_observations: 2, iterations: 30 }
+        Self {
+            huber_px: 1.0,
+            chain_sigma_deg: 0.0,
+            accel_sigma_deg: 0.25,
+            accel_huber: 2.0,
+            translation_sigma: 0.0163,
+            min_observations: 2,
+            iterations: 30,
+        }
     }
 }
 
@@ -121,6 +138,69 @@ fn corrected(pose: &Isometry3<f64>, d: &[f64]) -> Isometry3<f64> {
 /// from the reference one (axis-angle, radians).
 fn chain_residual(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, reference: &UnitQuaternion<f64>) -> Vector3<f64> {
     (b * a.inverse() * reference.inverse()).scaled_axis()
+}
+
+/// The turn from rotation `a` to rotation `b` (the next frame's), as a rotation vector in the camera.
+fn step(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> Vector3<f64> {
+    (b * a.inverse()).scaled_axis()
+}
+
+/// The acceleration prior's residual over three consecutive frames: how the turn changed.
+fn accel_residual(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, c: &UnitQuaternion<f64>) -> Vector3<f64> {
+    step(b, c) - step(a, b)
+}
+
+/// The inverse of SO(3)'s left Jacobian at `phi`: exp(e) exp(phi) = exp(phi + J^-1(phi) e) to first
+/// order in e. The turns are several degrees, too large to take it as the identity.
+fn inverse_left_jacobian(phi: &Vector3<f64>) -> Matrix3<f64> {
+    let theta = phi.norm();
+    let k = phi.cross_matrix();
+    let c = if theta < 1e-4 {
+        1.0 / 12.0 + theta * theta / 720.0
+    } else {
+        1.0 / (theta * theta) - (1.0 + theta.cos()) / (2.0 * theta * theta.sin())
+    };
+    Matrix3::identity() - 0.5 * k + c * k * k
+}
+
+/// The acceleration residual's Jacobians with respect to the three frames' left rotation
+/// corrections.
+fn accel_jacobians(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, c: &UnitQuaternion<f64>) -> [Matrix3<f64>; 3] {
+    // step(a, b) = log(R_b R_a^T) moves by J^-1(step) (omega_b - rel_ab omega_a).
+    let (s1, s2) = (step(a, b), step(b, c));
+    let (j1, j2) = (inverse_left_jacobian(&s1), inverse_left_jacobian(&s2));
+    let (rel1, rel2) =
+        ((b * a.inverse()).to_rotation_matrix().into_inner(), (c * b.inverse()).to_rotation_matrix().into_inner());
+    [j1 * rel1, -j2 * rel2 - j1, j2]
+}
+
+/// Adds a rotation prior's weighted residual `e` (Jacobians `terms`, per frame) to the normal
+/// equations' pose blocks; frames not solved for are skipped.
+fn add_rotation_prior(
+    hpp: &mut DMatrix<f64>,
+    gp: &mut DVector<f64>,
+    block: &[usize],
+    terms: &[(usize, Matrix3<f64>)],
+    e: &Vector3<f64>,
+    w: f64,
+) {
+    for (f, j) in terms {
+        let Some(bi) = (block[*f] != usize::MAX).then_some(block[*f]) else { continue };
+        let g = w * j.transpose() * e;
+        gp.rows_mut(6 * bi, 3).zip_apply(&g, |x, y| *x += y);
+        for (f2, j2) in terms {
+            if block[*f2] == usize::MAX {
+                continue;
+            }
+            let mut v = hpp.view_mut((6 * bi, 6 * block[*f2]), (3, 3));
+            v += w * j.transpose() * j2;
+        }
+    }
+}
+
+/// Huber's loss of a residual `e` widths long, turning linear at `k`, and its IRLS weight.
+fn huber(e: f64, k: f64) -> (f64, f64) {
+    if e < k { (0.5 * e * e, 1.0) } else { (k * (e - 0.5 * k), k / e) }
 }
 
 /// Linear triangulation of a point's depth along its host ray from all its observations.
@@ -229,27 +309,43 @@ pub fn bundle_adjust(
         .filter(|&f| has_pose[f - 1] && has_pose[f])
         .map(|f| (f - 1, f, start[f].rotation * start[f - 1].rotation.inverse()))
         .collect();
+    let chain = if config.chain_sigma_deg > 0.0 { chain } else { Vec::new() };
     let chain_w = 1.0 / config.chain_sigma_deg.to_radians().powi(2);
+    // The acceleration prior over every three consecutive frames with a pose.
+    let triples: Vec<usize> = if config.accel_sigma_deg > 0.0 {
+        (2..n).filter(|&f| has_pose[f - 2] && has_pose[f - 1] && has_pose[f]).map(|f| f - 2).collect()
+    } else {
+        Vec::new()
+    };
+    let accel_sigma = config.accel_sigma_deg.to_radians();
+    let accel_huber = config.accel_huber.max(1e-6);
     let t_w = 1.0 / (config.translation_sigma * scale).powi(2);
-    let huber = config.huber_px;
+    let huber_px = config.huber_px.max(1e-6);
 
     let cost = |poses: &[Isometry3<f64>], depth: &[f64]| -> f64 {
         let data: f64 = obs
             .iter()
             .map(|o| {
                 let e = residual(&poses[o.host], &poses[o.target], o, depth[o.point], focal).norm();
-                if e < huber { 0.5 * e * e } else { huber * (e - 0.5 * huber) }
+                huber_px * huber_px * huber(e / huber_px, 1.0).0
             })
             .sum();
         let chain_cost: f64 = chain
             .iter()
             .map(|(a, b, r)| 0.5 * chain_w * chain_residual(&poses[*a].rotation, &poses[*b].rotation, r).norm_squared())
             .sum();
+        let accel_cost: f64 = triples
+            .iter()
+            .map(|&f| {
+                let e = accel_residual(&poses[f].rotation, &poses[f + 1].rotation, &poses[f + 2].rotation);
+                huber(e.norm() / accel_sigma, accel_huber).0
+            })
+            .sum();
         let t_cost: f64 = (0..n)
             .filter(|&f| has_pose[f])
             .map(|f| 0.5 * t_w * (poses[f].translation.vector - start[f].translation.vector).norm_squared())
             .sum();
-        data + chain_cost + t_cost
+        data + chain_cost + accel_cost + t_cost
     };
     let median_px = |poses: &[Isometry3<f64>], depth: &[f64]| {
         let mut e: Vec<f64> =
@@ -275,8 +371,7 @@ pub fn bundle_adjust(
         let mut coupling: Vec<Vec<(usize, nalgebra::SVector<f64, 6>)>> = vec![Vec::new(); points];
         for o in &obs {
             let l = linearise(&current[o.host], &current[o.target], o, depth[o.point], focal);
-            let e = l.r.norm();
-            let w = if e < huber { 1.0 } else { huber / e.max(1e-12) };
+            let w = huber(l.r.norm() / huber_px, 1.0).1;
             hdd[o.point] += w * l.depth.norm_squared();
             gd[o.point] += w * l.depth.dot(&l.r);
             for (frame, j) in [(o.host, &l.host), (o.target, &l.target)] {
@@ -302,19 +397,14 @@ pub fn bundle_adjust(
             let e = chain_residual(&current[*a].rotation, &current[*b].rotation, r);
             let rel = (current[*b].rotation * current[*a].rotation.inverse()).to_rotation_matrix().into_inner();
             // e(omega_a, omega_b) ~ e + omega_b - rel omega_a.
-            let terms = [(*b, Matrix3::identity()), (*a, -rel)];
-            for (f, j) in &terms {
-                let Some(bi) = (block[*f] != usize::MAX).then_some(block[*f]) else { continue };
-                let g = chain_w * j.transpose() * e;
-                gp.rows_mut(6 * bi, 3).zip_apply(&g, |x, y| *x += y);
-                for (f2, j2) in &terms {
-                    if block[*f2] == usize::MAX {
-                        continue;
-                    }
-                    let mut v = hpp.view_mut((6 * bi, 6 * block[*f2]), (3, 3));
-                    v += chain_w * j.transpose() * j2;
-                }
-            }
+            add_rotation_prior(&mut hpp, &mut gp, &block, &[(*b, Matrix3::identity()), (*a, -rel)], &e, chain_w);
+        }
+        for &f in &triples {
+            let (a, b, c) = (&current[f].rotation, &current[f + 1].rotation, &current[f + 2].rotation);
+            let e = accel_residual(a, b, c);
+            let w = huber(e.norm() / accel_sigma, accel_huber).1 / (accel_sigma * accel_sigma);
+            let [ja, jb, jc] = accel_jacobians(a, b, c);
+            add_rotation_prior(&mut hpp, &mut gp, &block, &[(f, ja), (f + 1, jb), (f + 2, jc)], &e, w);
         }
         for f in (0..n).filter(|&f| block[f] != usize::MAX) {
             let bi = block[f];
@@ -497,6 +587,36 @@ mod tests {
         }
     }
 
+    #[test]
+    fn the_acceleration_prior_jacobians_match_finite_differences() {
+        // Turns of 8 and 11 degrees about different axes: large enough that the log's Jacobian
+        // matters.
+        let a = UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.5, -0.2));
+        let b = UnitQuaternion::from_scaled_axis(Vector3::new(0.02, 0.14, 0.01)) * a;
+        let c = UnitQuaternion::from_scaled_axis(Vector3::new(-0.03, 0.19, 0.04)) * b;
+        let jacobians = accel_jacobians(&a, &b, &c);
+        let h = 1e-6;
+        let step = |v: Vector3<f64>, q: &UnitQuaternion<f64>| UnitQuaternion::from_scaled_axis(v) * q;
+        for k in 0..3 {
+            let d = Vector3::ith(k, h);
+            let fd = [
+                (accel_residual(&step(d, &a), &b, &c) - accel_residual(&step(-d, &a), &b, &c)) / (2.0 * h),
+                (accel_residual(&a, &step(d, &b), &c) - accel_residual(&a, &step(-d, &b), &c)) / (2.0 * h),
+                (accel_residual(&a, &b, &step(d, &c)) - accel_residual(&a, &b, &step(-d, &c))) / (2.0 * h),
+            ];
+            for (frame, (fd, j)) in fd.iter().zip(&jacobians).enumerate() {
+                assert!((fd - j.column(k)).norm() < 1e-6, "frame {frame}, {k}: {fd} vs {}", j.column(k));
+            }
+        }
+        // Near zero the series takes over without a jump.
+        let tiny = Vector3::new(1e-5, -2e-5, 3e-5);
+        let just_above = tiny * 11.0;
+        assert!((inverse_left_jacobian(&tiny) - Matrix3::identity()).norm() < 1e-4);
+        assert!(
+            (inverse_left_jacobian(&just_above) - Matrix3::identity() + 0.5 * just_above.cross_matrix()).norm() < 1e-6
+        );
+    }
+
     /// Degrees between frame f's rotation relative to frame 0 and the truth's: blind to a change of
     /// object frame, which the adjustment chooses to keep the trained surface in place.
     fn relative_error(poses: &[Option<Isometry3<f64>>], truth: &[Isometry3<f64>], f: usize) -> f64 {
@@ -572,19 +692,25 @@ mod tests {
     #[test]
     fn frames_without_matches_follow_their_neighbours() {
         let (truth, mut pairs, focal) = scene(0.3, 8);
-        // Frames 10-12 have no matches at all.
+        // Frames 10-12 have no matches at all (9 and 13 are still matched to each other).
         pairs.retain(|p| !(10..=12).contains(&p.a) && !(10..=12).contains(&p.b));
-        // The same drift as above: the matched frames are pulled back, the unmatched ones carried
-        // along by the chain prior (they keep their 4.4-degree steps), and the frames after the gap
-        // are tied to those before it only through them: they may be off by what the gap's steps were.
+        // The same drift as above: the matched frames are pulled back; the unmatched ones are
+        // carried along by the rotation prior.
         let start: Vec<Option<Isometry3<f64>>> = (0..truth.len())
             .map(|f| Some(pose(4.4 * f as f64, Vector3::new(0.2, 1.0, 0.1), Vector3::new(0.0, 0.0, 0.6))))
             .collect();
-        let (adjusted, _) = bundle_adjust(&start, &pairs, focal, 0, &BundleConfig::default()).expect("points");
-        for f in 0..truth.len() {
-            let e = relative_error(&adjusted, &truth, f);
-            let limit = if f >= 10 { 1.0 } else { 0.3 };
-            assert!(e < limit, "frame {f}: {e} degrees");
+        // The acceleration prior (the default) puts them on the steady turn around them.
+        let accel = BundleConfig::default();
+        // The chain prior keeps their 4.4-degree steps, and the frames after the gap are tied to those
+        // before it mostly through them: they may be off by what the gap's steps were.
+        let chain = BundleConfig { chain_sigma_deg: 1.0, accel_sigma_deg: 0.0, ..BundleConfig::default() };
+        for (name, config, after_gap) in [("acceleration", accel, 0.2), ("chain", chain, 1.0)] {
+            let (adjusted, _) = bundle_adjust(&start, &pairs, focal, 0, &config).expect("points");
+            for f in 0..truth.len() {
+                let e = relative_error(&adjusted, &truth, f);
+                let limit = if f >= 10 { after_gap } else { 0.2 };
+                assert!(e < limit, "{name} prior, frame {f}: {e} degrees");
+            }
         }
     }
 

@@ -357,6 +357,35 @@ impl PoseFreeResult {
     }
 }
 
+/// Each frame's diagnosis: the silhouette of `mesh` under its pose against its mask.
+fn frame_reports(
+    mesh: &TriMesh,
+    poses: &[Option<Isometry3<f64>>],
+    data: &TrainData,
+    real: &[Option<to_real::RealPose>],
+    held_frames: &[bool],
+    config: &PoseFreeConfig,
+) -> Vec<FrameReport> {
+    // Its own generator: a run resumed in the refinement has not drawn EPnP's points.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(1));
+    let check_points = mesh.sample_surface(8000, &mut rng);
+    (0..poses.len())
+        .map(|f| {
+            let agreement =
+                poses[f].map(|p| diagnose::agreement(&check_points, &p, &data.camera, &data.frames[f].mask));
+            let off = |a: &diagnose::Agreement| a.iou < config.lost_iou || a.coverage < config.lost_coverage;
+            FrameReport {
+                frame: f,
+                silhouette_iou: agreement.map(|a| a.iou),
+                mask_coverage: agreement.map(|a| a.coverage),
+                pnp_inliers: real[f].map(|r| r.inlier_fraction),
+                lost: data.frames[f].mask_area > 0 && agreement.as_ref().is_none_or(off),
+                held: held_frames[f],
+            }
+        })
+        .collect()
+}
+
 const IDENTITY: Normalisation = Normalisation::IDENTITY;
 /// A bundle adjustment whose poses leave the matches further off than this (pixels, median) is not
 /// kept: the matcher's checks keep matches within about a pixel of one epipolar geometry, and the
@@ -723,6 +752,7 @@ pub fn reconstruct_pose_free_resumable(
     let mut poses: Vec<Option<Isometry3<f64>>> = real.iter().map(|r| r.map(|r| r.pose)).collect();
     let mut final_trainer = trainer;
     let mut adjusted_poses = false;
+    let mut refined_poses = poses.clone();
     if config.refine {
         progress(Progress::Phase("global refinement"));
         let t3 = Instant::now();
@@ -829,6 +859,7 @@ pub fn reconstruct_pose_free_resumable(
         }
         // The held frames follow where their neighbours' refinement went.
         poses = between_neighbours(&poses, &unmatched);
+        refined_poses = poses.clone();
         phases.push(PhaseTime { phase: "global refinement", wall_s: t3.elapsed().as_secs_f64() });
         if config.bundle_adjust && !pair_rays.is_empty() {
             adjusted_poses = true;
@@ -876,8 +907,7 @@ pub fn reconstruct_pose_free_resumable(
         )));
     }
     // The surface fitted afresh to the adjusted poses, held fixed.
-    let mut normalisation = IDENTITY;
-    let mut mesh_trainer = final_trainer;
+    let mut fitted_surface = None;
     if let (true, Some(fit)) = (adjusted_poses, &config.surface_fit) {
         progress(Progress::Phase("surface fit"));
         let t = Instant::now();
@@ -891,8 +921,7 @@ pub fn reconstruct_pose_free_resumable(
         match fitted {
             Ok((norm, trained)) => {
                 samples += trained.samples;
-                normalisation = norm;
-                mesh_trainer = trained.trainer;
+                fitted_surface = Some((norm, trained.trainer));
             }
             Err(e @ ReconstructError::Cancelled { .. }) => return Err(e),
             // The refinement's surface is still there: a failed fit costs the better surface, not the run.
@@ -904,33 +933,47 @@ pub fn reconstruct_pose_free_resumable(
     }
     progress(Progress::Phase("meshing"));
     let t4 = Instant::now();
-    let mut mesh = extract_coloured_mesh(&mesh_trainer, &normalisation)?;
-    mesh.unit = Some(LengthUnit::Arbitrary); // monocular: the scale is unknown
-
-    // Its own generator: a run resumed in the refinement has not drawn EPnP's points.
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(config.seed.wrapping_add(1));
-    let check_points = mesh.sample_surface(8000, &mut rng);
     let mut held_frames = vec![false; n];
     for (group, _) in groups.iter().zip(&held_groups).filter(|(_, h)| **h) {
         group.iter().for_each(|&f| held_frames[f] = true);
     }
-    let frames: Vec<FrameReport> = (0..n)
-        .map(|f| {
-            let agreement =
-                poses[f].map(|p| diagnose::agreement(&check_points, &p, &data.camera, &data.frames[f].mask));
-            let inliers = real[f].map(|r| r.inlier_fraction);
-            let off = |a: &diagnose::Agreement| a.iou < config.lost_iou || a.coverage < config.lost_coverage;
-            let lost = data.frames[f].mask_area > 0 && agreement.as_ref().is_none_or(off);
-            FrameReport {
-                frame: f,
-                silhouette_iou: agreement.map(|a| a.iou),
-                mask_coverage: agreement.map(|a| a.coverage),
-                pnp_inliers: inliers,
-                lost,
-                held: held_frames[f],
+    let diagnose_with = |mesh: &TriMesh, poses: &[Option<Isometry3<f64>>]| {
+        frame_reports(mesh, poses, &data, &real, &held_frames, config)
+    };
+    let refined_mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
+    let mut outcome = (refined_mesh, IDENTITY, final_trainer);
+    let mut frames = diagnose_with(&outcome.0, &poses);
+    if adjusted_poses {
+        // The adjustment sees the matches alone; the masks judge it. Where its poses (with the
+        // surface fitted to them) lose clearly more frames than the refinement's did (by more than
+        // a twentieth of the scan: a frame or two at the threshold is noise), the matches were too
+        // few to hold them (the Blender scan: 876 points, 16 frames lost before, 58 after) and the
+        // refinement's poses and surface stay.
+        let adjusted = match fitted_surface {
+            Some((norm, trainer)) => {
+                let mesh = extract_coloured_mesh(&trainer, &norm)?;
+                let frames = diagnose_with(&mesh, &poses);
+                Some(((mesh, norm, trainer), frames))
             }
-        })
-        .collect();
+            None => None,
+        };
+        let refined_frames = diagnose_with(&outcome.0, &refined_poses);
+        let lost = |frames: &[FrameReport]| frames.iter().filter(|f| f.lost).count();
+        let adjusted_lost = adjusted.as_ref().map_or(lost(&frames), |(_, f)| lost(f));
+        if adjusted_lost > lost(&refined_frames) + n / 20 {
+            progress(Progress::Warning(format!(
+                "bundle adjustment not kept: with its poses {adjusted_lost} frames lose track, with the refinement's {}; the refinement's poses and surface stay",
+                lost(&refined_frames)
+            )));
+            poses = refined_poses;
+            frames = refined_frames;
+        } else if let Some((fitted, fitted_frames)) = adjusted {
+            outcome = fitted;
+            frames = fitted_frames;
+        }
+    }
+    let (mut mesh, normalisation, mesh_trainer) = outcome;
+    mesh.unit = Some(LengthUnit::Arbitrary); // monocular: the scale is unknown
     phases.push(PhaseTime { phase: "meshing", wall_s: t4.elapsed().as_secs_f64() });
     let train_s = progressive_s
         + phases
