@@ -51,7 +51,7 @@ impl Default for BundleConfig {
             chain_sigma_deg: 0.0,
             accel_sigma_deg: 0.25,
             accel_huber: 2.0,
-            translation_sigma: 0.05,
+            translation_sigma: 0.0163,
             min_observations: 2,
             iterations: 30,
         }
