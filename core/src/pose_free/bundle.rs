@@ -39,6 +39,10 @@ pub struct BundleConfig {
     pub accel_huber: f64,
     /// Width of the prior on each frame's translation, as a fraction of the median camera distance.
     pub translation_sigma: f64,
+    /// Width of the prior on each frame's distance (the translation along its ray to the object),
+    /// as a fraction of the median camera distance: the masks fix where the object is across the
+    /// image far better than how far away it is. 0: `translation_sigma`.
+    pub distance_sigma: f64,
     /// A point is kept when it is matched into at least this many other frames.
     pub min_observations: usize,
     pub iterations: usize,
@@ -52,6 +56,7 @@ impl Default for BundleConfig {
             accel_sigma_deg: 0.25,
             accel_huber: 2.0,
             translation_sigma: 0.0163,
+            distance_sigma: 0.0,
             min_observations: 2,
             iterations: 30,
         }
@@ -320,6 +325,16 @@ pub fn bundle_adjust(
     let accel_sigma = config.accel_sigma_deg.to_radians();
     let accel_huber = config.accel_huber.max(1e-6);
     let t_w = 1.0 / (config.translation_sigma * scale).powi(2);
+    let d_w = if config.distance_sigma > 0.0 { 1.0 / (config.distance_sigma * scale).powi(2) } else { t_w };
+    // Per frame, the translation prior's (constant) Hessian: t_w across its ray, d_w along it.
+    let t_hessian: Vec<Matrix3<f64>> = start
+        .iter()
+        .map(|p| {
+            let u = p.translation.vector.try_normalize(1e-12).unwrap_or_else(Vector3::z);
+            let along = u * u.transpose();
+            t_w * (Matrix3::identity() - along) + d_w * along
+        })
+        .collect();
     let huber_px = config.huber_px.max(1e-6);
 
     let cost = |poses: &[Isometry3<f64>], depth: &[f64]| -> f64 {
@@ -343,7 +358,10 @@ pub fn bundle_adjust(
             .sum();
         let t_cost: f64 = (0..n)
             .filter(|&f| has_pose[f])
-            .map(|f| 0.5 * t_w * (poses[f].translation.vector - start[f].translation.vector).norm_squared())
+            .map(|f| {
+                let dt = poses[f].translation.vector - start[f].translation.vector;
+                0.5 * dt.dot(&(t_hessian[f] * dt))
+            })
             .sum();
         data + chain_cost + accel_cost + t_cost
     };
@@ -409,10 +427,9 @@ pub fn bundle_adjust(
         for f in (0..n).filter(|&f| block[f] != usize::MAX) {
             let bi = block[f];
             let dt = current[f].translation.vector - start[f].translation.vector;
-            gp.rows_mut(6 * bi + 3, 3).zip_apply(&(t_w * dt), |x, y| *x += y);
-            for k in 3..6 {
-                hpp[(6 * bi + k, 6 * bi + k)] += t_w;
-            }
+            gp.rows_mut(6 * bi + 3, 3).zip_apply(&(t_hessian[f] * dt), |x, y| *x += y);
+            let mut v = hpp.view_mut((6 * bi + 3, 6 * bi + 3), (3, 3));
+            v += t_hessian[f];
         }
 
         // Levenberg-Marquardt on the reduced (pose) system.
