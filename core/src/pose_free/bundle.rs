@@ -311,10 +311,9 @@ pub fn bundle_adjust(
         blocks += 1;
     }
     let chain: Vec<(usize, usize, UnitQuaternion<f64>)> = (1..n)
-        .filter(|&f| has_pose[f - 1] && has_pose[f])
+        .filter(|&f| config.chain_sigma_deg > 0.0 && has_pose[f - 1] && has_pose[f])
         .map(|f| (f - 1, f, start[f].rotation * start[f - 1].rotation.inverse()))
         .collect();
-    let chain = if config.chain_sigma_deg > 0.0 { chain } else { Vec::new() };
     let chain_w = 1.0 / config.chain_sigma_deg.to_radians().powi(2);
     // The acceleration prior over every three consecutive frames with a pose.
     let triples: Vec<usize> = if config.accel_sigma_deg > 0.0 {

@@ -941,35 +941,32 @@ pub fn reconstruct_pose_free_resumable(
         frame_reports(mesh, poses, &data, &real, &held_frames, config)
     };
     let refined_mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
+    let mut frames = diagnose_with(&refined_mesh, &refined_poses);
     let mut outcome = (refined_mesh, IDENTITY, final_trainer);
-    let mut frames = diagnose_with(&outcome.0, &poses);
     if adjusted_poses {
         // The adjustment sees the matches alone; the masks judge it. Where its poses (with the
         // surface fitted to them) lose clearly more frames than the refinement's did (by more than
         // a twentieth of the scan: a frame or two at the threshold is noise), the matches were too
         // few to hold them (the Blender scan: 876 points, 16 frames lost before, 58 after) and the
         // refinement's poses and surface stay.
-        let adjusted = match fitted_surface {
+        let (fitted, adjusted_frames) = match fitted_surface {
             Some((norm, trainer)) => {
                 let mesh = extract_coloured_mesh(&trainer, &norm)?;
                 let frames = diagnose_with(&mesh, &poses);
-                Some(((mesh, norm, trainer), frames))
+                (Some((mesh, norm, trainer)), frames)
             }
-            None => None,
+            None => (None, diagnose_with(&outcome.0, &poses)),
         };
-        let refined_frames = diagnose_with(&outcome.0, &refined_poses);
         let lost = |frames: &[FrameReport]| frames.iter().filter(|f| f.lost).count();
-        let adjusted_lost = adjusted.as_ref().map_or(lost(&frames), |(_, f)| lost(f));
-        if adjusted_lost > lost(&refined_frames) + n / 20 {
+        let (adjusted_lost, refined_lost) = (lost(&adjusted_frames), lost(&frames));
+        if adjusted_lost > refined_lost + n / 20 {
             progress(Progress::Warning(format!(
-                "bundle adjustment not kept: with its poses {adjusted_lost} frames lose track, with the refinement's {}; the refinement's poses and surface stay",
-                lost(&refined_frames)
+                "bundle adjustment not kept: with its poses {adjusted_lost} frames lose track, with the refinement's {refined_lost}; the refinement's poses and surface stay"
             )));
             poses = refined_poses;
-            frames = refined_frames;
-        } else if let Some((fitted, fitted_frames)) = adjusted {
-            outcome = fitted;
-            frames = fitted_frames;
+        } else {
+            outcome = fitted.unwrap_or(outcome);
+            frames = adjusted_frames;
         }
     }
     let (mut mesh, normalisation, mesh_trainer) = outcome;
