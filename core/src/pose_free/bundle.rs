@@ -17,6 +17,10 @@
 //! and one frame held (the frame of the reconstruction). An optional prior instead keeps each
 //! consecutive pair's relative rotation near the refinement's. Jacobians are analytic and checked
 //! against finite differences in the tests below.
+//!
+//! A refinement that went wrong leaves stretches of frames turned the wrong way, which the solve
+//! settles into as local minima; it is started again from each window of frames put on a steady
+//! turn between the window's ends, and a restart is kept where it ends lower.
 
 use crate::train::trainer::PairRays;
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Translation3, UnitQuaternion, Vector2, Vector3};
@@ -46,6 +50,11 @@ pub struct BundleConfig {
     /// A point is kept when it is matched into at least this many other frames.
     pub min_observations: usize,
     pub iterations: usize,
+    /// Lengths (frames) of the windows the solve is started again from, each put on a steady turn
+    /// between its ends (0: none of that length); windows of each length overlap by half.
+    pub restart_windows: [usize; 2],
+    /// Iterations of each restart.
+    pub restart_iterations: usize,
 }
 
 impl Default for BundleConfig {
@@ -59,6 +68,8 @@ impl Default for BundleConfig {
             distance_sigma: 0.0,
             min_observations: 2,
             iterations: 30,
+            restart_windows: [8, 16],
+            restart_iterations: 15,
         }
     }
 }
@@ -75,6 +86,9 @@ pub struct BundleReport {
     /// How far the frames' rotations moved, degrees.
     pub moved_median_deg: f64,
     pub moved_max_deg: f64,
+    /// Restarts from a steady turn over a window tried, and those that ended lower and were kept.
+    pub restarts_tried: usize,
+    pub restarts_kept: usize,
 }
 
 /// One match of a point into another frame.
@@ -209,7 +223,7 @@ fn huber(e: f64, k: f64) -> (f64, f64) {
 }
 
 /// Linear triangulation of a point's depth along its host ray from all its observations.
-fn triangulate(poses: &[Isometry3<f64>], obs: &[&Observation]) -> Option<f64> {
+fn triangulate<'o>(poses: &[Isometry3<f64>], obs: impl IntoIterator<Item = &'o Observation>) -> Option<f64> {
     let (mut num, mut den) = (0.0, 0.0);
     for o in obs {
         let (host, target) = (&poses[o.host], &poses[o.target]);
@@ -269,239 +283,400 @@ pub fn bundle_adjust(
 ) -> Option<(Vec<Option<Isometry3<f64>>>, BundleReport)> {
     let n = poses.len();
     let has_pose: Vec<bool> = poses.iter().map(Option::is_some).collect();
-    let (obs, point_count) = observations(pairs, &has_pose, config.min_observations.max(1));
-    if obs.is_empty() {
-        return None;
-    }
     let start: Vec<Isometry3<f64>> = poses.iter().map(|p| p.unwrap_or_else(Isometry3::identity)).collect();
-    let mut distances: Vec<f64> = poses.iter().flatten().map(|p| p.translation.vector.norm()).collect();
-    distances.sort_by(f64::total_cmp);
-    let scale = distances[distances.len() / 2].max(1e-9);
+    let (problem, depth) = Problem::new(&start, &has_pose, pairs, focal, fixed, config)?;
 
-    // Depths by triangulation; points behind a camera or absurdly far are dropped.
-    let mut by_point: Vec<Vec<&Observation>> = (0..point_count).map(|_| Vec::new()).collect();
-    obs.iter().for_each(|o| by_point[o.point].push(o));
-    let depths: Vec<Option<f64>> = by_point
-        .iter()
-        .map(|o| triangulate(&start, o).filter(|&d| d > 0.2 * scale && d < 5.0 * scale && d.is_finite()))
-        .collect();
-    let mut index = vec![usize::MAX; point_count];
-    let mut depth = Vec::new();
-    for (p, d) in depths.iter().enumerate() {
-        if let Some(d) = d {
-            index[p] = depth.len();
-            depth.push(*d);
-        }
-    }
-    let obs: Vec<Observation> = obs
-        .into_iter()
-        .filter(|o| index[o.point] != usize::MAX)
-        .map(|o| Observation { point: index[o.point], ..o })
-        .collect();
-    if obs.is_empty() {
-        return None;
-    }
-    let points = depth.len();
-
-    // The pose blocks solved for: every frame with a pose but the held one.
-    let mut block = vec![usize::MAX; n];
-    let mut blocks = 0;
-    for f in (0..n).filter(|&f| has_pose[f] && f != fixed) {
-        block[f] = blocks;
-        blocks += 1;
-    }
-    let chain: Vec<(usize, usize, UnitQuaternion<f64>)> = (1..n)
-        .filter(|&f| config.chain_sigma_deg > 0.0 && has_pose[f - 1] && has_pose[f])
-        .map(|f| (f - 1, f, start[f].rotation * start[f - 1].rotation.inverse()))
-        .collect();
-    let chain_w = 1.0 / config.chain_sigma_deg.to_radians().powi(2);
-    // The acceleration prior over every three consecutive frames with a pose.
-    let triples: Vec<usize> = if config.accel_sigma_deg > 0.0 {
-        (2..n).filter(|&f| has_pose[f - 2] && has_pose[f - 1] && has_pose[f]).map(|f| f - 2).collect()
-    } else {
-        Vec::new()
-    };
-    let accel_sigma = config.accel_sigma_deg.to_radians();
-    let accel_huber = config.accel_huber.max(1e-6);
-    let t_w = 1.0 / (config.translation_sigma * scale).powi(2);
-    let d_w = if config.distance_sigma > 0.0 { 1.0 / (config.distance_sigma * scale).powi(2) } else { t_w };
-    // Per frame, the translation prior's (constant) Hessian: t_w across its ray, d_w along it.
-    let t_hessian: Vec<Matrix3<f64>> = start
-        .iter()
-        .map(|p| {
-            let u = p.translation.vector.try_normalize(1e-12).unwrap_or_else(Vector3::z);
-            let along = u * u.transpose();
-            t_w * (Matrix3::identity() - along) + d_w * along
-        })
-        .collect();
-    let huber_px = config.huber_px.max(1e-6);
-
-    let cost = |poses: &[Isometry3<f64>], depth: &[f64]| -> f64 {
-        let data: f64 = obs
-            .iter()
-            .map(|o| {
-                let e = residual(&poses[o.host], &poses[o.target], o, depth[o.point], focal).norm();
-                huber_px * huber_px * huber(e / huber_px, 1.0).0
-            })
-            .sum();
-        let chain_cost: f64 = chain
-            .iter()
-            .map(|(a, b, r)| 0.5 * chain_w * chain_residual(&poses[*a].rotation, &poses[*b].rotation, r).norm_squared())
-            .sum();
-        let accel_cost: f64 = triples
-            .iter()
-            .map(|&f| {
-                let e = accel_residual(&poses[f].rotation, &poses[f + 1].rotation, &poses[f + 2].rotation);
-                huber(e.norm() / accel_sigma, accel_huber).0
-            })
-            .sum();
-        let t_cost: f64 = (0..n)
-            .filter(|&f| has_pose[f])
-            .map(|f| {
-                let dt = poses[f].translation.vector - start[f].translation.vector;
-                0.5 * dt.dot(&(t_hessian[f] * dt))
-            })
-            .sum();
-        data + chain_cost + accel_cost + t_cost
-    };
-    let median_px = |poses: &[Isometry3<f64>], depth: &[f64]| {
-        let mut e: Vec<f64> =
-            obs.iter().map(|o| residual(&poses[o.host], &poses[o.target], o, depth[o.point], focal).norm()).collect();
-        e.sort_by(f64::total_cmp);
-        e[e.len() / 2]
-    };
-
-    let mut current = start.clone();
-    let mut c = cost(&current, &depth);
-    let median_px_before = median_px(&current, &depth);
-    let mut lambda = 1e-3;
-    let mut iterations = 0;
-    let dim = 6 * blocks;
-    for _ in 0..config.iterations {
-        iterations += 1;
-        // Normal equations: pose blocks (dense), depths (diagonal) and their coupling per point.
-        let mut hpp = DMatrix::<f64>::zeros(dim, dim);
-        let mut gp = DVector::<f64>::zeros(dim);
-        let mut hdd = vec![0.0; points];
-        let mut gd = vec![0.0; points];
-        // Per point: its coupling to each pose block it touches.
-        let mut coupling: Vec<Vec<(usize, nalgebra::SVector<f64, 6>)>> = vec![Vec::new(); points];
-        for o in &obs {
-            let l = linearise(&current[o.host], &current[o.target], o, depth[o.point], focal);
-            let w = huber(l.r.norm() / huber_px, 1.0).1;
-            hdd[o.point] += w * l.depth.norm_squared();
-            gd[o.point] += w * l.depth.dot(&l.r);
-            for (frame, j) in [(o.host, &l.host), (o.target, &l.target)] {
-                let Some(bi) = (block[frame] != usize::MAX).then_some(block[frame]) else { continue };
-                let g = w * j.transpose() * l.r;
-                gp.rows_mut(6 * bi, 6).zip_apply(&g, |a, b| *a += b);
-                let hd = w * j.transpose() * l.depth;
-                match coupling[o.point].iter_mut().find(|(b, _)| *b == bi) {
-                    Some((_, v)) => *v += hd,
-                    None => coupling[o.point].push((bi, hd)),
-                }
-                for (frame2, j2) in [(o.host, &l.host), (o.target, &l.target)] {
-                    if block[frame2] == usize::MAX {
-                        continue;
-                    }
-                    let h = w * j.transpose() * j2;
-                    let mut v = hpp.view_mut((6 * bi, 6 * block[frame2]), (6, 6));
-                    v += h;
-                }
-            }
-        }
-        for (a, b, r) in &chain {
-            let e = chain_residual(&current[*a].rotation, &current[*b].rotation, r);
-            let rel = (current[*b].rotation * current[*a].rotation.inverse()).to_rotation_matrix().into_inner();
-            // e(omega_a, omega_b) ~ e + omega_b - rel omega_a.
-            add_rotation_prior(&mut hpp, &mut gp, &block, &[(*b, Matrix3::identity()), (*a, -rel)], &e, chain_w);
-        }
-        for &f in &triples {
-            let (a, b, c) = (&current[f].rotation, &current[f + 1].rotation, &current[f + 2].rotation);
-            let e = accel_residual(a, b, c);
-            let w = huber(e.norm() / accel_sigma, accel_huber).1 / (accel_sigma * accel_sigma);
-            let [ja, jb, jc] = accel_jacobians(a, b, c);
-            add_rotation_prior(&mut hpp, &mut gp, &block, &[(f, ja), (f + 1, jb), (f + 2, jc)], &e, w);
-        }
-        for f in (0..n).filter(|&f| block[f] != usize::MAX) {
-            let bi = block[f];
-            let dt = current[f].translation.vector - start[f].translation.vector;
-            gp.rows_mut(6 * bi + 3, 3).zip_apply(&(t_hessian[f] * dt), |x, y| *x += y);
-            let mut v = hpp.view_mut((6 * bi + 3, 6 * bi + 3), (3, 3));
-            v += t_hessian[f];
-        }
-
-        // Levenberg-Marquardt on the reduced (pose) system.
-        let mut accepted = false;
-        while lambda < 1e8 {
-            let hdd_l: Vec<f64> = hdd.iter().map(|h| h * (1.0 + lambda) + 1e-12).collect();
-            let mut reduced = hpp.clone();
-            for i in 0..dim {
-                reduced[(i, i)] += lambda * hpp[(i, i)] + 1e-9;
-            }
-            let mut g = gp.clone();
-            for (p, c) in coupling.iter().enumerate() {
-                for (bi, u) in c {
-                    g.rows_mut(6 * bi, 6).zip_apply(&(u * (gd[p] / hdd_l[p])), |x, y| *x -= y);
-                    for (bj, v) in c {
-                        let mut m = reduced.view_mut((6 * bi, 6 * bj), (6, 6));
-                        m -= u * v.transpose() / hdd_l[p];
-                    }
-                }
-            }
-            let Some(chol) = reduced.cholesky() else {
-                lambda *= 10.0;
-                continue;
-            };
-            let dp = -chol.solve(&g);
-            let mut trial = current.clone();
-            for f in (0..n).filter(|&f| block[f] != usize::MAX) {
-                let d: Vec<f64> = dp.rows(6 * block[f], 6).iter().copied().collect();
-                trial[f] = corrected(&current[f], &d);
-            }
-            let trial_depth: Vec<f64> = (0..points)
-                .map(|p| {
-                    let coupled: f64 = coupling[p].iter().map(|(bi, u)| u.dot(&dp.fixed_rows::<6>(6 * bi))).sum();
-                    depth[p] - (gd[p] + coupled) / hdd_l[p]
-                })
-                .collect();
-            let tc = cost(&trial, &trial_depth);
-            if tc.is_finite() && tc < c {
-                let gain = (c - tc) / c.max(1e-12);
-                current = trial;
-                depth = trial_depth;
-                c = tc;
-                lambda = (lambda / 3.0).max(1e-7);
-                accepted = gain > 1e-7;
-                break;
-            }
-            lambda *= 5.0;
-        }
-        if !accepted {
-            break;
-        }
-    }
+    let first = problem.solve(start.clone(), depth, config.iterations);
+    let median_px_before = problem.median_px(&start, &first.start_depth);
+    let (best, restarts_tried, restarts_kept) = problem.restarted(first.solution, config);
 
     // The held frame fixed the solve's gauge, not the reconstruction's frame: the trained surface
     // is where the refined poses put it, so the adjusted trajectory is moved back onto them as a
     // whole (the rigid change of object frame that brings it nearest to them).
-    let current = regauged(&current, &start, &has_pose);
+    let current = regauged(&best.poses, &start, &has_pose);
     let mut moved: Vec<f64> = (0..n)
         .filter(|&f| has_pose[f])
         .map(|f| (current[f].rotation * start[f].rotation.inverse()).angle().to_degrees())
         .collect();
     moved.sort_by(f64::total_cmp);
     let report = BundleReport {
-        points,
-        observations: obs.len(),
+        points: best.depth.len(),
+        observations: problem.obs.len(),
         median_px_before,
-        median_px_after: median_px(&current, &depth),
-        iterations,
+        median_px_after: problem.median_px(&current, &best.depth),
+        iterations: best.iterations,
         moved_median_deg: moved[moved.len() / 2],
         moved_max_deg: moved.last().copied().unwrap_or(0.0),
+        restarts_tried,
+        restarts_kept,
     };
     let adjusted = (0..n).map(|f| has_pose[f].then_some(current[f])).collect();
     Some((adjusted, report))
+}
+
+/// Where a solve ended: the poses, the points' depths, the cost and the iterations it took (over
+/// all the solves that led to it).
+struct Solution {
+    poses: Vec<Isometry3<f64>>,
+    depth: Vec<f64>,
+    cost: f64,
+    iterations: usize,
+}
+
+/// The first solve: its end, and the depths it started from.
+struct FirstSolve {
+    solution: Solution,
+    start_depth: Vec<f64>,
+}
+
+/// The adjustment's least-squares problem: the observations, the priors, and the frames solved
+/// for.
+struct Problem<'a> {
+    obs: Vec<Observation>,
+    /// Each point's observations (indices into `obs`).
+    by_point: Vec<Vec<usize>>,
+    has_pose: &'a [bool],
+    fixed: usize,
+    /// Each frame's pose block in the normal equations (usize::MAX: held, or without a pose).
+    block: Vec<usize>,
+    blocks: usize,
+    chain: Vec<(usize, usize, UnitQuaternion<f64>)>,
+    chain_w: f64,
+    /// The first of every three consecutive frames with a pose (the acceleration prior's terms).
+    triples: Vec<usize>,
+    accel_sigma: f64,
+    accel_huber: f64,
+    /// Where the translation prior holds each frame (the refinement's translations), and its
+    /// per-frame Hessian: `t_w` across the frame's ray, `d_w` along it.
+    anchor: Vec<Vector3<f64>>,
+    t_hessian: Vec<Matrix3<f64>>,
+    huber_px: f64,
+    focal: f64,
+    /// The median camera distance: the depths' plausible range is in its units.
+    scale: f64,
+}
+
+impl<'a> Problem<'a> {
+    /// The problem at `start`, and its points' depths triangulated there (points behind a camera or
+    /// absurdly far are dropped). None without points.
+    fn new(
+        start: &[Isometry3<f64>],
+        has_pose: &'a [bool],
+        pairs: &[PairRays],
+        focal: f64,
+        fixed: usize,
+        config: &BundleConfig,
+    ) -> Option<(Self, Vec<f64>)> {
+        let n = start.len();
+        let (obs, point_count) = observations(pairs, has_pose, config.min_observations.max(1));
+        if obs.is_empty() {
+            return None;
+        }
+        let mut distances: Vec<f64> =
+            (0..n).filter(|&f| has_pose[f]).map(|f| start[f].translation.vector.norm()).collect();
+        distances.sort_by(f64::total_cmp);
+        let scale = distances[distances.len() / 2].max(1e-9);
+
+        let mut by_point: Vec<Vec<usize>> = vec![Vec::new(); point_count];
+        obs.iter().enumerate().for_each(|(i, o)| by_point[o.point].push(i));
+        let mut index = vec![usize::MAX; point_count];
+        let mut depth = Vec::new();
+        for (p, seen) in by_point.iter().enumerate() {
+            if let Some(d) = triangulate(start, seen.iter().map(|&i| &obs[i])).filter(|&d| plausible(d, scale)) {
+                index[p] = depth.len();
+                depth.push(d);
+            }
+        }
+        let obs: Vec<Observation> = obs
+            .into_iter()
+            .filter(|o| index[o.point] != usize::MAX)
+            .map(|o| Observation { point: index[o.point], ..o })
+            .collect();
+        if obs.is_empty() {
+            return None;
+        }
+        let mut by_point: Vec<Vec<usize>> = vec![Vec::new(); depth.len()];
+        obs.iter().enumerate().for_each(|(i, o)| by_point[o.point].push(i));
+
+        let mut block = vec![usize::MAX; n];
+        let mut blocks = 0;
+        for f in (0..n).filter(|&f| has_pose[f] && f != fixed) {
+            block[f] = blocks;
+            blocks += 1;
+        }
+        let chain = (1..n)
+            .filter(|&f| config.chain_sigma_deg > 0.0 && has_pose[f - 1] && has_pose[f])
+            .map(|f| (f - 1, f, start[f].rotation * start[f - 1].rotation.inverse()))
+            .collect();
+        let triples = if config.accel_sigma_deg > 0.0 {
+            (2..n).filter(|&f| has_pose[f - 2] && has_pose[f - 1] && has_pose[f]).map(|f| f - 2).collect()
+        } else {
+            Vec::new()
+        };
+        let t_w = 1.0 / (config.translation_sigma * scale).powi(2);
+        let d_w = if config.distance_sigma > 0.0 { 1.0 / (config.distance_sigma * scale).powi(2) } else { t_w };
+        let t_hessian = start
+            .iter()
+            .map(|p| {
+                let u = p.translation.vector.try_normalize(1e-12).unwrap_or_else(Vector3::z);
+                let along = u * u.transpose();
+                t_w * (Matrix3::identity() - along) + d_w * along
+            })
+            .collect();
+        let problem = Self {
+            obs,
+            by_point,
+            has_pose,
+            fixed,
+            block,
+            blocks,
+            chain,
+            chain_w: 1.0 / config.chain_sigma_deg.to_radians().powi(2),
+            triples,
+            accel_sigma: config.accel_sigma_deg.to_radians(),
+            accel_huber: config.accel_huber.max(1e-6),
+            anchor: start.iter().map(|p| p.translation.vector).collect(),
+            t_hessian,
+            huber_px: config.huber_px.max(1e-6),
+            focal,
+            scale,
+        };
+        Some((problem, depth))
+    }
+
+    fn cost(&self, poses: &[Isometry3<f64>], depth: &[f64]) -> f64 {
+        let hp = self.huber_px;
+        let data: f64 = self
+            .obs
+            .iter()
+            .map(|o| {
+                let e = residual(&poses[o.host], &poses[o.target], o, depth[o.point], self.focal).norm();
+                hp * hp * huber(e / hp, 1.0).0
+            })
+            .sum();
+        let chain: f64 = self
+            .chain
+            .iter()
+            .map(|(a, b, r)| {
+                0.5 * self.chain_w * chain_residual(&poses[*a].rotation, &poses[*b].rotation, r).norm_squared()
+            })
+            .sum();
+        let accel: f64 = self
+            .triples
+            .iter()
+            .map(|&f| {
+                let e = accel_residual(&poses[f].rotation, &poses[f + 1].rotation, &poses[f + 2].rotation);
+                huber(e.norm() / self.accel_sigma, self.accel_huber).0
+            })
+            .sum();
+        let translation: f64 = (0..poses.len())
+            .filter(|&f| self.has_pose[f])
+            .map(|f| {
+                let dt = poses[f].translation.vector - self.anchor[f];
+                0.5 * dt.dot(&(self.t_hessian[f] * dt))
+            })
+            .sum();
+        data + chain + accel + translation
+    }
+
+    /// The median reprojection error over all observations, pixels.
+    fn median_px(&self, poses: &[Isometry3<f64>], depth: &[f64]) -> f64 {
+        let mut e: Vec<f64> = self
+            .obs
+            .iter()
+            .map(|o| residual(&poses[o.host], &poses[o.target], o, depth[o.point], self.focal).norm())
+            .collect();
+        e.sort_by(f64::total_cmp);
+        e[e.len() / 2]
+    }
+
+    /// Levenberg-Marquardt from `poses` and `depth` for at most `iterations` iterations.
+    fn solve(&self, poses: Vec<Isometry3<f64>>, depth: Vec<f64>, iterations: usize) -> FirstSolve {
+        let start_depth = depth.clone();
+        let (n, points, dim) = (poses.len(), depth.len(), 6 * self.blocks);
+        let (block, focal, huber_px) = (&self.block, self.focal, self.huber_px);
+        let mut current = poses;
+        let mut depth = depth;
+        let mut c = self.cost(&current, &depth);
+        let mut lambda = 1e-3;
+        let mut done = 0;
+        for _ in 0..iterations {
+            done += 1;
+            // Normal equations: pose blocks (dense), depths (diagonal) and their coupling per point.
+            let mut hpp = DMatrix::<f64>::zeros(dim, dim);
+            let mut gp = DVector::<f64>::zeros(dim);
+            let mut hdd = vec![0.0; points];
+            let mut gd = vec![0.0; points];
+            // Per point: its coupling to each pose block it touches.
+            let mut coupling: Vec<Vec<(usize, nalgebra::SVector<f64, 6>)>> = vec![Vec::new(); points];
+            for o in &self.obs {
+                let l = linearise(&current[o.host], &current[o.target], o, depth[o.point], focal);
+                let w = huber(l.r.norm() / huber_px, 1.0).1;
+                hdd[o.point] += w * l.depth.norm_squared();
+                gd[o.point] += w * l.depth.dot(&l.r);
+                for (frame, j) in [(o.host, &l.host), (o.target, &l.target)] {
+                    let Some(bi) = (block[frame] != usize::MAX).then_some(block[frame]) else { continue };
+                    let g = w * j.transpose() * l.r;
+                    gp.rows_mut(6 * bi, 6).zip_apply(&g, |a, b| *a += b);
+                    let hd = w * j.transpose() * l.depth;
+                    match coupling[o.point].iter_mut().find(|(b, _)| *b == bi) {
+                        Some((_, v)) => *v += hd,
+                        None => coupling[o.point].push((bi, hd)),
+                    }
+                    for (frame2, j2) in [(o.host, &l.host), (o.target, &l.target)] {
+                        if block[frame2] == usize::MAX {
+                            continue;
+                        }
+                        let h = w * j.transpose() * j2;
+                        let mut v = hpp.view_mut((6 * bi, 6 * block[frame2]), (6, 6));
+                        v += h;
+                    }
+                }
+            }
+            for (a, b, r) in &self.chain {
+                let e = chain_residual(&current[*a].rotation, &current[*b].rotation, r);
+                let rel = (current[*b].rotation * current[*a].rotation.inverse()).to_rotation_matrix().into_inner();
+                // e(omega_a, omega_b) ~ e + omega_b - rel omega_a.
+                let terms = [(*b, Matrix3::identity()), (*a, -rel)];
+                add_rotation_prior(&mut hpp, &mut gp, block, &terms, &e, self.chain_w);
+            }
+            for &f in &self.triples {
+                let (a, b, c) = (&current[f].rotation, &current[f + 1].rotation, &current[f + 2].rotation);
+                let e = accel_residual(a, b, c);
+                let w = huber(e.norm() / self.accel_sigma, self.accel_huber).1 / (self.accel_sigma * self.accel_sigma);
+                let [ja, jb, jc] = accel_jacobians(a, b, c);
+                add_rotation_prior(&mut hpp, &mut gp, block, &[(f, ja), (f + 1, jb), (f + 2, jc)], &e, w);
+            }
+            for f in (0..n).filter(|&f| block[f] != usize::MAX) {
+                let bi = block[f];
+                let dt = current[f].translation.vector - self.anchor[f];
+                gp.rows_mut(6 * bi + 3, 3).zip_apply(&(self.t_hessian[f] * dt), |x, y| *x += y);
+                let mut v = hpp.view_mut((6 * bi + 3, 6 * bi + 3), (3, 3));
+                v += self.t_hessian[f];
+            }
+
+            // Levenberg-Marquardt on the reduced (pose) system.
+            let mut accepted = false;
+            while lambda < 1e8 {
+                let hdd_l: Vec<f64> = hdd.iter().map(|h| h * (1.0 + lambda) + 1e-12).collect();
+                let mut reduced = hpp.clone();
+                for i in 0..dim {
+                    reduced[(i, i)] += lambda * hpp[(i, i)] + 1e-9;
+                }
+                let mut g = gp.clone();
+                for (p, c) in coupling.iter().enumerate() {
+                    for (bi, u) in c {
+                        g.rows_mut(6 * bi, 6).zip_apply(&(u * (gd[p] / hdd_l[p])), |x, y| *x -= y);
+                        for (bj, v) in c {
+                            let mut m = reduced.view_mut((6 * bi, 6 * bj), (6, 6));
+                            m -= u * v.transpose() / hdd_l[p];
+                        }
+                    }
+                }
+                let Some(chol) = reduced.cholesky() else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let dp = -chol.solve(&g);
+                let mut trial = current.clone();
+                for f in (0..n).filter(|&f| block[f] != usize::MAX) {
+                    let d: Vec<f64> = dp.rows(6 * block[f], 6).iter().copied().collect();
+                    trial[f] = corrected(&current[f], &d);
+                }
+                let trial_depth: Vec<f64> = (0..points)
+                    .map(|p| {
+                        let coupled: f64 = coupling[p].iter().map(|(bi, u)| u.dot(&dp.fixed_rows::<6>(6 * bi))).sum();
+                        depth[p] - (gd[p] + coupled) / hdd_l[p]
+                    })
+                    .collect();
+                let tc = self.cost(&trial, &trial_depth);
+                if tc.is_finite() && tc < c {
+                    let gain = (c - tc) / c.max(1e-12);
+                    current = trial;
+                    depth = trial_depth;
+                    c = tc;
+                    lambda = (lambda / 3.0).max(1e-7);
+                    accepted = gain > 1e-7;
+                    break;
+                }
+                lambda *= 5.0;
+            }
+            if !accepted {
+                break;
+            }
+        }
+        FirstSolve { solution: Solution { poses: current, depth, cost: c, iterations: done }, start_depth }
+    }
+
+    /// The solve started again from `best` with each window of frames between two posed frames put
+    /// on a steady turn between its ends; a restart that ends lower is kept. Returns the best
+    /// solution, the restarts tried and those kept.
+    ///
+    /// A stretch where the frames turned the wrong way (the seed-4 gelatin box, seen edge on, over
+    /// frames 44-57: 12-21 degrees off, and its matches 3-5 times as far off as elsewhere) is a
+    /// local minimum the solve cannot leave by small steps; from a steady turn it finds the
+    /// minimum the ground truth's poses lead to. A window without such a fold returns where it
+    /// started, and costs no more than the time to find that out.
+    fn restarted(&self, mut best: Solution, config: &BundleConfig) -> (Solution, usize, usize) {
+        let n = best.poses.len();
+        let (mut tried, mut kept) = (0, 0);
+        for &len in config.restart_windows.iter().filter(|&&l| l >= 2) {
+            for a in (0..n.saturating_sub(len)).step_by((len / 2).max(1)) {
+                let b = a + len;
+                // The held frame fixes the gauge, so it is not moved.
+                if !(self.has_pose[a] && self.has_pose[b]) || (a + 1..b).contains(&self.fixed) {
+                    continue;
+                }
+                let mut trial = best.poses.clone();
+                let (ra, rb) = (best.poses[a].rotation, best.poses[b].rotation);
+                let (ta, tb) = (best.poses[a].translation.vector, best.poses[b].translation.vector);
+                for f in (a + 1..b).filter(|&f| self.has_pose[f]) {
+                    let s = (f - a) as f64 / len as f64;
+                    let rotation = ra.try_slerp(&rb, s, 1e-9).unwrap_or(ra);
+                    trial[f] = Isometry3::from_parts(Translation3::from(ta + (tb - ta) * s), rotation);
+                }
+                let depth = self.depths(&trial, &best.depth);
+                let restart = self.solve(trial, depth, config.restart_iterations).solution;
+                tried += 1;
+                if restart.cost < best.cost * (1.0 - RESTART_GAIN) {
+                    kept += 1;
+                    let iterations = best.iterations + restart.iterations;
+                    best = Solution { iterations, ..restart };
+                }
+            }
+        }
+        if kept > 0 {
+            // The restarts ran short solves: finish from where the last kept one ended.
+            let polished = self.solve(best.poses.clone(), best.depth.clone(), config.iterations).solution;
+            if polished.cost <= best.cost {
+                best = Solution { iterations: best.iterations + polished.iterations, ..polished };
+            }
+        }
+        (best, tried, kept)
+    }
+
+    /// The points' depths triangulated at `poses`; where that fails or is implausible, `fallback`.
+    fn depths(&self, poses: &[Isometry3<f64>], fallback: &[f64]) -> Vec<f64> {
+        self.by_point
+            .iter()
+            .zip(fallback)
+            .map(|(seen, &old)| {
+                triangulate(poses, seen.iter().map(|&i| &self.obs[i]))
+                    .filter(|&d| plausible(d, self.scale))
+                    .unwrap_or(old)
+            })
+            .collect()
+    }
+}
+
+/// A restart is kept when it lowers the cost by more than this fraction (less is the same minimum
+/// found again).
+const RESTART_GAIN: f64 = 1e-3;
+
+/// Whether a triangulated depth is in front of the camera and not absurdly far, for a camera
+/// `scale` from the object.
+fn plausible(d: f64, scale: f64) -> bool {
+    d.is_finite() && d > 0.2 * scale && d < 5.0 * scale
 }
 
 /// `adjusted` composed with the change of object frame G that brings it nearest to `reference`
@@ -728,6 +903,41 @@ mod tests {
                 assert!(e < limit, "{name} prior, frame {f}: {e} degrees");
             }
         }
+    }
+
+    #[test]
+    fn a_stretch_the_solve_left_turned_the_wrong_way_is_found_again_from_a_steady_turn() {
+        let (truth, pairs, focal) = scene(0.3, 9);
+        // Frames 9-14 turned the wrong way about a second axis, up to 70 degrees off at the
+        // stretch's middle.
+        let bump = |f: usize| match f {
+            9..=14 => 70.0 * (1.0 - ((f as f64 - 11.5) / 3.0).abs()),
+            _ => 0.0,
+        };
+        let start: Vec<Option<Isometry3<f64>>> = (0..truth.len())
+            .map(|f| {
+                let wrong = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), f64::to_radians(bump(f)));
+                Some(Isometry3::from_parts(truth[f].translation, wrong * truth[f].rotation))
+            })
+            .collect();
+        let worst = |poses: &[Option<Isometry3<f64>>]| {
+            (0..truth.len()).map(|f| relative_error(poses, &truth, f)).fold(0.0, f64::max)
+        };
+        // On this scene small steps do find the truth from there, given the iterations: the
+        // stretch stands for a local minimum (the real one, on the seed-4 gelatin box, is not
+        // reproduced by a synthetic scene this small), so the first solve is cut short there.
+        let short = BundleConfig { iterations: 2, restart_iterations: 15, ..BundleConfig::default() };
+        let plain = BundleConfig { restart_windows: [0, 0], ..short };
+        let (stuck, report) = bundle_adjust(&start, &pairs, focal, 0, &plain).expect("points");
+        assert_eq!(report.restarts_tried, 0);
+        assert!(worst(&stuck) > 5.0, "two iterations found the truth: {}", worst(&stuck));
+        let (found, report) = bundle_adjust(&start, &pairs, focal, 0, &short).expect("points");
+        assert!(report.restarts_kept >= 1, "{report:?}");
+        assert!(worst(&found) < 0.3, "worst rotation error {} degrees, {report:?}", worst(&found));
+        // Where the first solve found the minimum, no restart finds a lower one.
+        let (_, report) = bundle_adjust(&start, &pairs, focal, 0, &BundleConfig::default()).expect("points");
+        assert!(report.restarts_tried > 0);
+        assert_eq!(report.restarts_kept, 0, "{report:?}");
     }
 
     #[test]

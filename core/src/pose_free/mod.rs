@@ -877,12 +877,14 @@ pub fn reconstruct_pose_free_resumable(
                 }
                 Some((adjusted, report)) => {
                     progress(Progress::Warning(format!(
-                        "bundle adjustment on {} points ({} matches): median reprojection error {:.2} -> {:.2} px in {} iterations; the frames turned by {:.1} degrees in the median ({:.1} at most)",
+                        "bundle adjustment on {} points ({} matches): median reprojection error {:.2} -> {:.2} px in {} iterations ({} of {} restarts from a steady turn kept); the frames turned by {:.1} degrees in the median ({:.1} at most)",
                         report.points,
                         report.observations,
                         report.median_px_before,
                         report.median_px_after,
                         report.iterations,
+                        report.restarts_kept,
+                        report.restarts_tried,
                         report.moved_median_deg,
                         report.moved_max_deg
                     )));
