@@ -150,6 +150,10 @@ pub struct PoseFreeConfig {
     /// the matches on no longer trades against the turn. Off: the "no bundle adjustment" ablation.
     pub bundle_adjust: bool,
     pub bundle: bundle::BundleConfig,
+    /// A second bundle adjustment with this looser translation prior (a fraction of the camera
+    /// distance, as `bundle.translation_sigma`), its own surface fitted; the masks take it where
+    /// its silhouettes agree clearly better (None: the one adjustment).
+    pub bundle_loose_translation_sigma: Option<f64>,
     /// After the bundle adjustment, the fields are trained afresh with the adjusted poses held
     /// fixed, as with known poses (None: the mesh is the refinement's). The refinement's surface was
     /// fitted to its own poses, whose turn it traded against (the seed-4 cracker box: 3.49 mm
@@ -261,6 +265,7 @@ impl Default for PoseFreeConfig {
             pose_graph_depth_uncertainty: None,
             bundle_adjust: true,
             bundle: bundle::BundleConfig::default(),
+            bundle_loose_translation_sigma: Some(0.1),
             surface_fit: Some(crate::reconstruct::Preset::Default.config()),
             pnp_threshold_px: 3.0,
             lost_iou: 0.5,
@@ -384,6 +389,29 @@ fn frame_reports(
             }
         })
         .collect()
+}
+
+/// The mean silhouette IoU with the masks over the frames with a pose.
+fn mean_iou(frames: &[FrameReport]) -> f64 {
+    let ious: Vec<f64> = frames.iter().filter_map(|f| f.silhouette_iou).collect();
+    if ious.is_empty() { 0.0 } else { ious.iter().sum::<f64>() / ious.len() as f64 }
+}
+
+/// How much better (mean silhouette IoU) the looser translation prior's adjustment must agree with
+/// the masks to be taken: the two measured differences were 0.05 and 0.07.
+const LOOSE_PRIOR_IOU_GAIN: f64 = 0.02;
+
+/// Which adjustment to take, from each one's (frames lost, mean silhouette IoU), the default's
+/// first: a later one where it loses no more frames and agrees clearly better with the masks.
+fn chosen_adjustment(scores: &[(usize, f64)]) -> Option<usize> {
+    let mut chosen: Option<usize> = None;
+    for (i, &(lost, iou)) in scores.iter().enumerate() {
+        let better = chosen.is_none_or(|c| lost <= scores[c].0 && iou > scores[c].1 + LOOSE_PRIOR_IOU_GAIN);
+        if better {
+            chosen = Some(i);
+        }
+    }
+    chosen
 }
 
 const IDENTITY: Normalisation = Normalisation::IDENTITY;
@@ -751,7 +779,8 @@ pub fn reconstruct_pose_free_resumable(
     // Global refinement w.r.t. the real camera: 6-DoF per frame, all frames.
     let mut poses: Vec<Option<Isometry3<f64>>> = real.iter().map(|r| r.map(|r| r.pose)).collect();
     let mut final_trainer = trainer;
-    let mut adjusted_poses = false;
+    // The bundle adjustments' poses, each with the translation prior it had.
+    let mut candidates: Vec<(f64, Vec<Option<Isometry3<f64>>>)> = Vec::new();
     let mut refined_poses = poses.clone();
     if config.refine {
         progress(Progress::Phase("global refinement"));
@@ -862,39 +891,43 @@ pub fn reconstruct_pose_free_resumable(
         refined_poses = poses.clone();
         phases.push(PhaseTime { phase: "global refinement", wall_s: t3.elapsed().as_secs_f64() });
         if config.bundle_adjust && !pair_rays.is_empty() {
-            adjusted_poses = true;
             progress(Progress::Phase("bundle adjustment"));
             let t = Instant::now();
-            match bundle::bundle_adjust(&poses, &pair_rays, focal, first, &config.bundle) {
-                // Poses that leave the matches pixels off explain them no better than the
-                // refinement's (the shuffled test scan: 77 -> 45 px); the refinement's stay.
-                Some((_, report)) if report.median_px_after > MAX_BUNDLE_MEDIAN_PX => {
-                    adjusted_poses = false;
-                    progress(Progress::Warning(format!(
-                        "bundle adjustment not kept: its poses leave the matches {:.1} px off in the median (more than {MAX_BUNDLE_MEDIAN_PX}); the refinement's poses stay",
-                        report.median_px_after
-                    )));
-                }
-                Some((adjusted, report)) => {
-                    progress(Progress::Warning(format!(
-                        "bundle adjustment on {} points ({} matches): median reprojection error {:.2} -> {:.2} px in {} iterations ({} of {} restarts from a steady turn kept); the frames turned by {:.1} degrees in the median ({:.1} at most)",
-                        report.points,
-                        report.observations,
-                        report.median_px_before,
-                        report.median_px_after,
-                        report.iterations,
-                        report.restarts_kept,
-                        report.restarts_tried,
-                        report.moved_median_deg,
-                        report.moved_max_deg
-                    )));
-                    poses = adjusted;
-                }
-                None => {
-                    adjusted_poses = false;
-                    progress(Progress::Warning(
-                        "bundle adjustment skipped: no point is matched into two or more other frames".into(),
-                    ));
+            // One adjustment per translation prior; the masks choose between them below.
+            let sigmas = [Some(config.bundle.translation_sigma), config.bundle_loose_translation_sigma];
+            for sigma in sigmas.into_iter().flatten() {
+                let settings = bundle::BundleConfig { translation_sigma: sigma, ..config.bundle };
+                let prior = format!("translation prior {:.1} %", 100.0 * sigma);
+                match bundle::bundle_adjust(&poses, &pair_rays, focal, first, &settings) {
+                    // Poses that leave the matches pixels off explain them no better than the
+                    // refinement's (the shuffled test scan: 77 -> 45 px); the refinement's stay.
+                    Some((_, report)) if report.median_px_after > MAX_BUNDLE_MEDIAN_PX => {
+                        progress(Progress::Warning(format!(
+                            "bundle adjustment ({prior}) not kept: its poses leave the matches {:.1} px off in the median (more than {MAX_BUNDLE_MEDIAN_PX}); the refinement's poses stay",
+                            report.median_px_after
+                        )));
+                    }
+                    Some((adjusted, report)) => {
+                        progress(Progress::Warning(format!(
+                            "bundle adjustment ({prior}) on {} points ({} matches): median reprojection error {:.2} -> {:.2} px in {} iterations ({} of {} restarts from a steady turn kept); the frames turned by {:.1} degrees in the median ({:.1} at most)",
+                            report.points,
+                            report.observations,
+                            report.median_px_before,
+                            report.median_px_after,
+                            report.iterations,
+                            report.restarts_kept,
+                            report.restarts_tried,
+                            report.moved_median_deg,
+                            report.moved_max_deg
+                        )));
+                        candidates.push((sigma, adjusted));
+                    }
+                    None => {
+                        progress(Progress::Warning(
+                            "bundle adjustment skipped: no point is matched into two or more other frames".into(),
+                        ));
+                        break;
+                    }
                 }
             }
             phases.push(PhaseTime { phase: "bundle adjustment", wall_s: t.elapsed().as_secs_f64() });
@@ -908,12 +941,17 @@ pub fn reconstruct_pose_free_resumable(
             config.blurred_inv_s
         )));
     }
-    // The surface fitted afresh to the adjusted poses, held fixed.
-    let mut fitted_surface = None;
-    if let (true, Some(fit)) = (adjusted_poses, &config.surface_fit) {
+    // The surface fitted afresh to each adjustment's poses, held fixed (None: the fit failed, or
+    // there is none to do, and the refinement's surface stands in).
+    let mut fitted_surfaces = Vec::new();
+    for (_, adjusted) in &candidates {
+        let Some(fit) = &config.surface_fit else {
+            fitted_surfaces.push(None);
+            continue;
+        };
         progress(Progress::Phase("surface fit"));
         let t = Instant::now();
-        let fixed = fill_missing(&poses);
+        let fixed = fill_missing(adjusted);
         let mut fit = fit.clone();
         fit.seed = config.seed;
         let fitted = data.normalisation(&fixed).map_err(ReconstructError::from).and_then(|norm| {
@@ -923,12 +961,13 @@ pub fn reconstruct_pose_free_resumable(
         match fitted {
             Ok((norm, trained)) => {
                 samples += trained.samples;
-                fitted_surface = Some((norm, trained.trainer));
+                fitted_surfaces.push(Some((norm, trained.trainer)));
             }
             Err(e @ ReconstructError::Cancelled { .. }) => return Err(e),
             // The refinement's surface is still there: a failed fit costs the better surface, not the run.
             Err(e) => {
-                progress(Progress::Warning(format!("the surface fit failed ({e}); the refinement's surface is kept")))
+                progress(Progress::Warning(format!("the surface fit failed ({e}); the refinement's surface is kept")));
+                fitted_surfaces.push(None);
             }
         }
         phases.push(PhaseTime { phase: "surface fit", wall_s: t.elapsed().as_secs_f64() });
@@ -944,22 +983,43 @@ pub fn reconstruct_pose_free_resumable(
     };
     let refined_mesh = extract_coloured_mesh(&final_trainer, &IDENTITY)?;
     let mut frames = diagnose_with(&refined_mesh, &refined_poses);
+    let lost = |frames: &[FrameReport]| frames.iter().filter(|f| f.lost).count();
+    // Each adjustment with the surface fitted to it (or the refinement's), diagnosed as step 9 does.
+    let mut judged = Vec::new();
+    for ((sigma, adjusted), surface) in candidates.into_iter().zip(fitted_surfaces) {
+        let fitted = match surface {
+            Some((norm, trainer)) => Some((extract_coloured_mesh(&trainer, &norm)?, norm, trainer)),
+            None => None,
+        };
+        let adjusted_frames = diagnose_with(fitted.as_ref().map_or(&refined_mesh, |f| &f.0), &adjusted);
+        judged.push((sigma, adjusted, fitted, adjusted_frames));
+    }
+    // The looser prior lets the translations follow the matches, which takes the turn out of a
+    // drift the tight one holds (the seed-4 gelatin box: AUC_ATE 8.15 -> 9.04, HD_RMSE 3.60 -> 1.48
+    // mm) but can also let them wander off what the masks say (the seed-3 mustard: 2.81 -> 4.44
+    // mm). The silhouettes tell which: mean IoU 0.72 -> 0.77 on the box, 0.83 -> 0.77 on the
+    // mustard. It is taken where its silhouettes agree clearly better, without losing more frames.
+    let scores: Vec<(usize, f64)> = judged.iter().map(|(_, _, _, f)| (lost(f), mean_iou(f))).collect();
+    let chosen = chosen_adjustment(&scores);
+    if judged.len() > 1 {
+        let summary: Vec<String> = judged
+            .iter()
+            .map(|(sigma, _, _, f)| format!("{:.1} %: mean IoU {:.3}, {} lost", 100.0 * sigma, mean_iou(f), lost(f)))
+            .collect();
+        let pick = chosen.map_or(0.0, |c| judged[c].0);
+        progress(Progress::Warning(format!(
+            "the masks chose the adjustment with the {:.1} % translation prior ({})",
+            100.0 * pick,
+            summary.join("; ")
+        )));
+    }
     let mut outcome = (refined_mesh, IDENTITY, final_trainer);
-    if adjusted_poses {
+    if let Some((_, adjusted, fitted, adjusted_frames)) = chosen.map(|c| judged.swap_remove(c)) {
         // The adjustment sees the matches alone; the masks judge it. Where its poses (with the
         // surface fitted to them) lose clearly more frames than the refinement's did (by more than
         // a twentieth of the scan: a frame or two at the threshold is noise), the matches were too
         // few to hold them (the Blender scan: 876 points, 16 frames lost before, 58 after) and the
         // refinement's poses and surface stay.
-        let (fitted, adjusted_frames) = match fitted_surface {
-            Some((norm, trainer)) => {
-                let mesh = extract_coloured_mesh(&trainer, &norm)?;
-                let frames = diagnose_with(&mesh, &poses);
-                (Some((mesh, norm, trainer)), frames)
-            }
-            None => (None, diagnose_with(&outcome.0, &poses)),
-        };
-        let lost = |frames: &[FrameReport]| frames.iter().filter(|f| f.lost).count();
         let (adjusted_lost, refined_lost) = (lost(&adjusted_frames), lost(&frames));
         if adjusted_lost > refined_lost + n / 20 {
             progress(Progress::Warning(format!(
@@ -967,6 +1027,7 @@ pub fn reconstruct_pose_free_resumable(
             )));
             poses = refined_poses;
         } else {
+            poses = adjusted;
             outcome = fitted.unwrap_or(outcome);
             frames = adjusted_frames;
         }
@@ -1546,6 +1607,18 @@ fn rows(p: &Isometry3<f64>) -> [[f64; 4]; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_looser_prior_is_taken_only_where_the_masks_agree_clearly_better() {
+        // The seed-4 gelatin box: fewer frames lost and the silhouettes 0.05 better.
+        assert_eq!(chosen_adjustment(&[(8, 0.716), (0, 0.767)]), Some(1));
+        // The seed-3 mustard: the looser prior's silhouettes agree worse.
+        assert_eq!(chosen_adjustment(&[(0, 0.833), (0, 0.768)]), Some(0));
+        // Better by less than the margin, or better but losing more frames: the default.
+        assert_eq!(chosen_adjustment(&[(0, 0.850), (0, 0.860)]), Some(0));
+        assert_eq!(chosen_adjustment(&[(0, 0.80), (2, 0.90)]), Some(0));
+        assert_eq!(chosen_adjustment(&[]), None);
+    }
 
     #[test]
     fn a_shorter_refinement_upsamples_and_solves_again_at_the_same_fractions() {
