@@ -286,9 +286,9 @@ pub fn bundle_adjust(
     let start: Vec<Isometry3<f64>> = poses.iter().map(|p| p.unwrap_or_else(Isometry3::identity)).collect();
     let (problem, depth) = Problem::new(&start, &has_pose, pairs, focal, fixed, config)?;
 
+    let median_px_before = problem.median_px(&start, &depth);
     let first = problem.solve(start.clone(), depth, config.iterations);
-    let median_px_before = problem.median_px(&start, &first.start_depth);
-    let (best, restarts_tried, restarts_kept) = problem.restarted(first.solution, config);
+    let (best, restarts_tried, restarts_kept) = problem.restarted(first, config);
 
     // The held frame fixed the solve's gauge, not the reconstruction's frame: the trained surface
     // is where the refined poses put it, so the adjusted trajectory is moved back onto them as a
@@ -321,12 +321,6 @@ struct Solution {
     depth: Vec<f64>,
     cost: f64,
     iterations: usize,
-}
-
-/// The first solve: its end, and the depths it started from.
-struct FirstSolve {
-    solution: Solution,
-    start_depth: Vec<f64>,
 }
 
 /// The adjustment's least-squares problem: the observations, the priors, and the frames solved
@@ -491,8 +485,7 @@ impl<'a> Problem<'a> {
     }
 
     /// Levenberg-Marquardt from `poses` and `depth` for at most `iterations` iterations.
-    fn solve(&self, poses: Vec<Isometry3<f64>>, depth: Vec<f64>, iterations: usize) -> FirstSolve {
-        let start_depth = depth.clone();
+    fn solve(&self, poses: Vec<Isometry3<f64>>, depth: Vec<f64>, iterations: usize) -> Solution {
         let (n, points, dim) = (poses.len(), depth.len(), 6 * self.blocks);
         let (block, focal, huber_px) = (&self.block, self.focal, self.huber_px);
         let mut current = poses;
@@ -605,7 +598,7 @@ impl<'a> Problem<'a> {
                 break;
             }
         }
-        FirstSolve { solution: Solution { poses: current, depth, cost: c, iterations: done }, start_depth }
+        Solution { poses: current, depth, cost: c, iterations: done }
     }
 
     /// The solve started again from `best` with each window of frames between two posed frames put
@@ -636,7 +629,7 @@ impl<'a> Problem<'a> {
                     trial[f] = Isometry3::from_parts(Translation3::from(ta + (tb - ta) * s), rotation);
                 }
                 let depth = self.depths(&trial, &best.depth);
-                let restart = self.solve(trial, depth, config.restart_iterations).solution;
+                let restart = self.solve(trial, depth, config.restart_iterations);
                 tried += 1;
                 if restart.cost < best.cost * (1.0 - RESTART_GAIN) {
                     kept += 1;
@@ -647,7 +640,7 @@ impl<'a> Problem<'a> {
         }
         if kept > 0 {
             // The restarts ran short solves: finish from where the last kept one ended.
-            let polished = self.solve(best.poses.clone(), best.depth.clone(), config.iterations).solution;
+            let polished = self.solve(best.poses.clone(), best.depth.clone(), config.iterations);
             if polished.cost <= best.cost {
                 best = Solution { iterations: best.iterations + polished.iterations, ..polished };
             }

@@ -1004,7 +1004,8 @@ pub fn reconstruct_pose_free_resumable(
     if judged.len() > 1 {
         let summary: Vec<String> = judged
             .iter()
-            .map(|(sigma, _, _, f)| format!("{:.1} %: mean IoU {:.3}, {} lost", 100.0 * sigma, mean_iou(f), lost(f)))
+            .zip(&scores)
+            .map(|((sigma, ..), (lost, iou))| format!("{:.1} %: mean IoU {iou:.3}, {lost} lost", 100.0 * sigma))
             .collect();
         let pick = chosen.map_or(0.0, |c| judged[c].0);
         progress(Progress::Warning(format!(
