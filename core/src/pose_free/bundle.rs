@@ -20,7 +20,8 @@
 //!
 //! A refinement that went wrong leaves stretches of frames turned the wrong way, which the solve
 //! settles into as local minima; it is started again from each window of frames put on a steady
-//! turn between the window's ends, and a restart is kept where it ends lower.
+//! turn between the window's ends (solving for the frames around it alone), and a restart is kept
+//! where it ends lower.
 
 use crate::train::trainer::PairRays;
 use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Translation3, UnitQuaternion, Vector2, Vector3};
@@ -557,12 +558,18 @@ impl<'a> Problem<'a> {
                     reduced[(i, i)] += lambda * hpp[(i, i)] + 1e-9;
                 }
                 let mut g = gp.clone();
+                // The Schur complement of the depths. Cholesky reads only the lower triangle, so
+                // only the blocks on and below the diagonal are updated.
                 for (p, c) in coupling.iter().enumerate() {
-                    for (bi, u) in c {
-                        g.rows_mut(6 * bi, 6).zip_apply(&(u * (gd[p] / hdd_l[p])), |x, y| *x -= y);
-                        for (bj, v) in c {
-                            let mut m = reduced.view_mut((6 * bi, 6 * bj), (6, 6));
-                            m -= u * v.transpose() / hdd_l[p];
+                    let inv = 1.0 / hdd_l[p];
+                    for (i, (bi, u)) in c.iter().enumerate() {
+                        let su = u * inv;
+                        g.rows_mut(6 * bi, 6).zip_apply(&(su * gd[p]), |x, y| *x -= y);
+                        for (bj, v) in &c[..=i] {
+                            let (row, col, block) =
+                                if bi >= bj { (bi, bj, su * v.transpose()) } else { (bj, bi, v * su.transpose()) };
+                            let mut m = reduced.view_mut((6 * row, 6 * col), (6, 6));
+                            m -= block;
                         }
                     }
                 }
@@ -602,8 +609,9 @@ impl<'a> Problem<'a> {
     }
 
     /// The solve started again from `best` with each window of frames between two posed frames put
-    /// on a steady turn between its ends; a restart that ends lower is kept. Returns the best
-    /// solution, the restarts tried and those kept.
+    /// on a steady turn between its ends, solving for the window and half its length either side;
+    /// a restart that ends lower is kept. Returns the best solution, the restarts tried and those
+    /// kept.
     ///
     /// A stretch where the frames turned the wrong way (the seed-4 gelatin box, seen edge on, over
     /// frames 44-57: 12-21 degrees off, and its matches 3-5 times as far off as elsewhere) is a
@@ -628,13 +636,22 @@ impl<'a> Problem<'a> {
                     let rotation = ra.try_slerp(&rb, s, 1e-9).unwrap_or(ra);
                     trial[f] = Isometry3::from_parts(Translation3::from(ta + (tb - ta) * s), rotation);
                 }
-                let depth = self.depths(&trial, &best.depth);
-                let restart = self.solve(trial, depth, config.restart_iterations);
+                // The fold is local: the window and as much again around it are solved for, the
+                // rest held (a tenth of the whole solve's work on 100 frames).
+                let margin = len / 2;
+                let free: Vec<bool> = (0..n).map(|f| f + margin >= a && f <= b + margin).collect();
+                let (local, points) = self.restricted(&free);
+                let held_depth: Vec<f64> = points.iter().map(|&p| best.depth[p]).collect();
+                let depth = local.depths(&trial, &held_depth);
+                let restart = local.solve(trial, depth, config.restart_iterations);
                 tried += 1;
-                if restart.cost < best.cost * (1.0 - RESTART_GAIN) {
+                let mut depth = best.depth.clone();
+                points.iter().zip(&restart.depth).for_each(|(&p, &d)| depth[p] = d);
+                let cost = self.cost(&restart.poses, &depth);
+                if cost < best.cost * (1.0 - RESTART_GAIN) {
                     kept += 1;
                     let iterations = best.iterations + restart.iterations;
-                    best = Solution { iterations, ..restart };
+                    best = Solution { poses: restart.poses, depth, cost, iterations };
                 }
             }
         }
@@ -646,6 +663,49 @@ impl<'a> Problem<'a> {
             }
         }
         (best, tried, kept)
+    }
+
+    /// The problem with only the frames that `free` marks solved for (the others held) and the
+    /// points seen in them, and each of its points' index here. Its cost differs from this one's
+    /// by terms that stay constant while only those frames and points move.
+    fn restricted(&self, free: &[bool]) -> (Problem<'a>, Vec<usize>) {
+        let n = self.block.len();
+        let touches = |i: &usize| free[self.obs[*i].host] || free[self.obs[*i].target];
+        let points: Vec<usize> = (0..self.by_point.len()).filter(|&p| self.by_point[p].iter().any(touches)).collect();
+        let (mut obs, mut by_point) = (Vec::new(), Vec::with_capacity(points.len()));
+        for (q, &p) in points.iter().enumerate() {
+            let mut seen = Vec::with_capacity(self.by_point[p].len());
+            for o in self.by_point[p].iter().map(|&i| &self.obs[i]) {
+                seen.push(obs.len());
+                obs.push(Observation { point: q, host: o.host, target: o.target, ray: o.ray, seen: o.seen });
+            }
+            by_point.push(seen);
+        }
+        let mut block = vec![usize::MAX; n];
+        let mut blocks = 0;
+        for f in (0..n).filter(|&f| free[f] && self.block[f] != usize::MAX) {
+            block[f] = blocks;
+            blocks += 1;
+        }
+        let problem = Problem {
+            obs,
+            by_point,
+            has_pose: self.has_pose,
+            fixed: self.fixed,
+            block,
+            blocks,
+            chain: self.chain.iter().filter(|(a, b, _)| free[*a] || free[*b]).cloned().collect(),
+            chain_w: self.chain_w,
+            triples: self.triples.iter().copied().filter(|&f| free[f] || free[f + 1] || free[f + 2]).collect(),
+            accel_sigma: self.accel_sigma,
+            accel_huber: self.accel_huber,
+            anchor: self.anchor.clone(),
+            t_hessian: self.t_hessian.clone(),
+            huber_px: self.huber_px,
+            focal: self.focal,
+            scale: self.scale,
+        };
+        (problem, points)
     }
 
     /// The points' depths triangulated at `poses`; where that fails or is implausible, `fallback`.
@@ -931,6 +991,37 @@ mod tests {
         let (_, report) = bundle_adjust(&start, &pairs, focal, 0, &BundleConfig::default()).expect("points");
         assert!(report.restarts_tried > 0);
         assert_eq!(report.restarts_kept, 0, "{report:?}");
+    }
+
+    #[test]
+    fn a_restricted_problem_changes_cost_as_the_whole_one_does() {
+        let (truth, pairs, focal) = scene(0.3, 5);
+        let has_pose = vec![true; truth.len()];
+        let (whole, depth) =
+            Problem::new(&truth, &has_pose, &pairs, focal, 0, &BundleConfig::default()).expect("points");
+        let free: Vec<bool> = (0..truth.len()).map(|f| (8..=15).contains(&f)).collect();
+        let (local, points) = whole.restricted(&free);
+        assert_eq!(local.blocks, 8);
+        // Every observation in a free frame is in the restricted problem, and no other point's.
+        let touching = (0..whole.by_point.len())
+            .filter(|&p| whole.by_point[p].iter().any(|&i| free[whole.obs[i].host] || free[whole.obs[i].target]))
+            .count();
+        assert_eq!(points.len(), touching);
+        assert!(points.len() < whole.by_point.len());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut moved = truth.clone();
+        for f in (0..truth.len()).filter(|&f| free[f]) {
+            let d: Vec<f64> = (0..6).map(|_| rng.random_range(-0.02..0.02)).collect();
+            moved[f] = corrected(&truth[f], &d);
+        }
+        let local_depth: Vec<f64> = points.iter().map(|&p| depth[p]).collect();
+        let local_moved: Vec<f64> = local_depth.iter().map(|d| d * rng.random_range(0.95..1.05)).collect();
+        let mut whole_moved = depth.clone();
+        points.iter().zip(&local_moved).for_each(|(&p, &d)| whole_moved[p] = d);
+        let change = whole.cost(&moved, &whole_moved) - whole.cost(&truth, &depth);
+        let local_change = local.cost(&moved, &local_moved) - local.cost(&truth, &local_depth);
+        assert!(change > 1.0, "the moves changed the cost by {change}");
+        assert!((change - local_change).abs() < 1e-9 * change.abs(), "{change} vs {local_change}");
     }
 
     #[test]
