@@ -38,6 +38,13 @@ pub struct Args {
     /// Write frames as JPEG of this quality (1-100) instead of PNG.
     #[arg(long)]
     jpeg_quality: Option<u8>,
+    /// Total turn of the object over the scan, in degrees (default: 400, or 3.5 a frame on longer scans).
+    #[arg(long)]
+    turn_degrees: Option<f64>,
+    /// How much the turn's speed varies over the scan, as a fraction of its mean (0: a steady turn;
+    /// 0.6: from 0.4 to 1.6 times the mean, changing smoothly, as a hand speeds up and slows down).
+    #[arg(long, default_value_t = 0.0)]
+    speed_variation: f64,
     /// Replace a scan already in --out.
     #[arg(long)]
     force: bool,
@@ -59,6 +66,8 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         moving_camera: args.moving_camera,
         noise: args.noise,
         jpeg_quality: args.jpeg_quality,
+        speed_variation: args.speed_variation,
+        turn_degrees: args.turn_degrees,
     };
     let bar = ProgressBar::new(args.frames as u64);
     bar.set_style(

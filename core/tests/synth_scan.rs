@@ -58,6 +58,15 @@ fn refuses_bad_options_and_existing_scans() {
     let mesh = soup_can();
     let zero = SynthOptions { frames: 0, ..small(1) };
     assert!(matches!(synthesize(&mesh, &zero, dir.path(), false, &|_| {}), Err(SynthError::InvalidOptions { .. })));
+    for bad in [
+        SynthOptions { speed_variation: 1.0, ..small(1) },
+        SynthOptions { speed_variation: -0.1, ..small(1) },
+        SynthOptions { turn_degrees: Some(0.0), ..small(1) },
+        SynthOptions { turn_degrees: Some(f64::NAN), ..small(1) },
+    ] {
+        let err = synthesize(&mesh, &bad, dir.path(), false, &|_| {}).expect_err("invalid motion");
+        assert!(matches!(err, SynthError::InvalidOptions { .. }), "{err}");
+    }
     synthesize(&mesh, &small(1), dir.path(), false, &|_| {}).expect("first");
     let err = synthesize(&mesh, &small(1), dir.path(), false, &|_| {}).expect_err("second must not overwrite");
     assert!(err.to_string().contains("already holds a scan"), "{err}");

@@ -15,7 +15,7 @@ use crate::mesh::TriMesh;
 use crate::scan::{ScanError, ScanWriter};
 use background::Background;
 use image::{GrayImage, Luma, Rgb, RgbImage};
-use motion::{MotionSpec, head_motion, object_motion};
+use motion::{MotionSpec, SpeedSpec, head_motion, object_motion};
 use nalgebra::{Isometry3, Point3, Vector3};
 use occluder::{Capsule, Hand};
 use rand::{Rng, SeedableRng};
@@ -47,6 +47,12 @@ pub struct SynthOptions {
     /// Write frames as JPEG of this quality (1-100) instead of PNG (masks stay PNG).
     #[serde(default)]
     pub jpeg_quality: Option<u8>,
+    /// How much the turn's speed varies, as a fraction of its mean (0: steady; below 1).
+    #[serde(default)]
+    pub speed_variation: f64,
+    /// The object's total turn in degrees (None: [`motion::total_rotation_deg`]).
+    #[serde(default)]
+    pub turn_degrees: Option<f64>,
 }
 
 impl Default for SynthOptions {
@@ -61,6 +67,8 @@ impl Default for SynthOptions {
             moving_camera: false,
             noise: 1.5,
             jpeg_quality: None,
+            speed_variation: 0.0,
+            turn_degrees: None,
         }
     }
 }
@@ -140,12 +148,14 @@ impl<'a> Scene<'a> {
         let size_ok = (16..=MAX_SIDE).contains(&o.width) && (16..=MAX_SIDE).contains(&o.height);
         let focal_ok = o.focal.is_finite() && o.focal > 0.0;
         let noise_ok = o.noise.is_finite() && o.noise >= 0.0;
-        let valid = o.frames > 0 && size_ok && focal_ok && noise_ok;
+        let speed_ok = (0.0..1.0).contains(&o.speed_variation);
+        let turn_ok = o.turn_degrees.is_none_or(|t| t.is_finite() && t > 0.0);
+        let valid = o.frames > 0 && size_ok && focal_ok && noise_ok && speed_ok && turn_ok;
         if !valid {
             return Err(SynthError::InvalidOptions {
                 reason: format!(
-                    "frames {} (>= 1), size {} x {} (16 to {MAX_SIDE} px a side), focal {} (> 0), noise {} (>= 0)",
-                    o.frames, o.width, o.height, o.focal, o.noise
+                    "frames {} (>= 1), size {} x {} (16 to {MAX_SIDE} px a side), focal {} (> 0), noise {} (>= 0), speed variation {} (0 to below 1), turn {:?} degrees (> 0)",
+                    o.frames, o.width, o.height, o.focal, o.noise, o.speed_variation, o.turn_degrees
                 ),
             });
         }
@@ -173,6 +183,9 @@ impl<'a> Scene<'a> {
             distance,
             reach_x: ((half_x - sphere) * 0.8 - camera_room).max(0.0),
             reach_y: ((half_y - sphere) * 0.8 - camera_room).max(0.0),
+            // Its own random stream, so that a steady turn's scans stay what they were.
+            speed: SpeedSpec { variation: o.speed_variation, seed: o.seed ^ 0x5eed_5eed_0bad_cafe },
+            turn_degrees: o.turn_degrees.unwrap_or_else(|| motion::total_rotation_deg(o.frames)),
         };
         let (object_to_world, hold_axis) = object_motion(&spec, &mut rng);
         let camera_to_world =

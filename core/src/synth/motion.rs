@@ -1,10 +1,11 @@
 //! Scanning motions: how a person turns an object in front of a camera, and how their head moves.
 //!
-//! The object turns through at least 360 degrees, a few degrees per frame, about an axis that drifts
-//! slowly, while its centre wanders across the view. World = the first camera's frame (OpenCV axes).
+//! The object turns (by default) through at least 360 degrees, a few degrees per frame, steadily or at
+//! a smoothly changing speed ([`SpeedSpec`]), about an axis that drifts slowly, while its centre
+//! wanders across the view. World = the first camera's frame (OpenCV axes).
 
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use std::f64::consts::TAU;
 
 /// A smooth random curve in [-1, 1]: a sum of a few sines with random frequencies and phases.
@@ -46,9 +47,37 @@ pub struct MotionSpec {
     /// after the object's own extent and a margin).
     pub reach_x: f64,
     pub reach_y: f64,
+    pub speed: SpeedSpec,
+    /// The object's total turn over the sequence, in degrees.
+    pub turn_degrees: f64,
 }
 
-/// Total rotation over the sequence: at least 360 degrees and at least 3.5 degrees per frame.
+/// How the turn's speed changes over the sequence.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SpeedSpec {
+    /// The speed is the mean times 1 + variation * (a smooth curve in [-1, 1]); 0 is a steady turn.
+    pub variation: f64,
+    /// Seed of the curve (a stream of its own, so that the other draws do not change with it).
+    pub seed: u64,
+}
+
+impl SpeedSpec {
+    /// The angle of each step between frames (step k takes frame k to k + 1), summing to `total`.
+    fn steps(&self, total: f64, frames: usize) -> Vec<f64> {
+        let steps = frames.saturating_sub(1).max(1);
+        if self.variation <= 0.0 {
+            return vec![total / steps as f64; steps];
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
+        let curve = SmoothCurve::new(&mut rng, 0.7, 1.5);
+        let raw: Vec<f64> =
+            (0..steps).map(|k| 1.0 + self.variation * curve.at((k as f64 + 0.5) / steps as f64)).collect();
+        let sum: f64 = raw.iter().sum();
+        raw.into_iter().map(|r| total * r / sum).collect()
+    }
+}
+
+/// The default total rotation over the sequence: at least 360 degrees and at least 3.5 degrees per frame.
 pub fn total_rotation_deg(frames: usize) -> f64 {
     (400.0_f64).max(3.5 * frames.saturating_sub(1) as f64)
 }
@@ -57,7 +86,7 @@ pub fn total_rotation_deg(frames: usize) -> f64 {
 /// (where the hand holds the object).
 pub fn object_motion(spec: &MotionSpec, rng: &mut impl Rng) -> (Vec<Isometry3<f64>>, Vector3<f64>) {
     let n = spec.frames.max(1);
-    let step = total_rotation_deg(n).to_radians() / (n.max(2) - 1) as f64;
+    let steps = spec.speed.steps(spec.turn_degrees.to_radians(), n);
     // Main axis mostly across the view direction so that every side of the object faces the camera.
     let azimuth = rng.random_range(0.0..TAU);
     let elevation = rng.random_range(-0.45..0.45_f64);
@@ -72,7 +101,7 @@ pub fn object_motion(spec: &MotionSpec, rng: &mut impl Rng) -> (Vec<Isometry3<f6
         let t = k as f64 / (n.max(2) - 1) as f64;
         if k > 0 {
             let axis = main_axis + 0.35 * (drift.0.at(t) * e1 + drift.1.at(t) * e2);
-            rotation = UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis), step) * rotation;
+            rotation = UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis), steps[k - 1]) * rotation;
         }
         let z = spec.distance * (1.0 + 0.08 * wander.2.at(t));
         let position = Vector3::new(spec.reach_x * z * wander.0.at(t), spec.reach_y * z * wander.1.at(t), z);
@@ -138,6 +167,8 @@ mod tests {
             distance: 0.6,
             reach_x: 0.3,
             reach_y: 0.2,
+            speed: SpeedSpec::default(),
+            turn_degrees: total_rotation_deg(100),
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let (poses, _) = object_motion(&spec, &mut rng);
@@ -151,6 +182,22 @@ mod tests {
         for p in &poses {
             let c = p.transform_point(&spec.centre);
             assert!((c.x / c.z).abs() <= 0.3 + 1e-9 && (c.y / c.z).abs() <= 0.2 + 1e-9);
+        }
+    }
+
+    #[test]
+    fn a_varying_speed_turns_as_far_in_smoothly_changing_steps() {
+        let steady = SpeedSpec::default().steps(7.0, 101);
+        assert!(steady.iter().all(|&s| s == 7.0 / 100.0));
+        for seed in 0..20 {
+            let steps = SpeedSpec { variation: 0.6, seed }.steps(7.0, 101);
+            let mean = 7.0 / 100.0;
+            assert!((steps.iter().sum::<f64>() - 7.0).abs() < 1e-9);
+            let (lo, hi) = steps.iter().fold((f64::MAX, 0.0f64), |(l, h), &s| (l.min(s), h.max(s)));
+            // Within the curve's range, and it does vary.
+            assert!(lo > 0.0 && hi < 1.6 * mean / 0.4 && hi - lo > 0.2 * mean, "seed {seed}: {lo} to {hi}");
+            // Smooth: no step differs from the one before it by more than a tenth of the mean.
+            assert!(steps.windows(2).all(|w| (w[1] - w[0]).abs() < 0.1 * mean), "seed {seed}");
         }
     }
 }
