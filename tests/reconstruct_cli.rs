@@ -171,6 +171,8 @@ fn a_scan_that_cannot_be_tracked_is_diagnosed() {
     // More than a fifth lost: the command fails, and says why.
     assert_eq!(o.status.code(), Some(3), "{err}");
     assert!(err.contains("the reconstruction failed"), "{err}");
+    // With fewer steps a frame than fast turns need, it says how to give them more.
+    assert!(err.contains("--steps 80"), "{err}");
 }
 
 #[test]
