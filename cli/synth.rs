@@ -42,7 +42,7 @@ pub struct Args {
     #[arg(long)]
     turn_degrees: Option<f64>,
     /// How much the turn's speed varies over the scan, as a fraction of its mean (0: a steady turn;
-    /// 0.6: from 0.4 to 1.6 times the mean, changing smoothly, as a hand speeds up and slows down).
+    /// 0.6: from about 0.4 to 1.6 times the mean, changing smoothly, as a hand speeds up and slows down).
     #[arg(long, default_value_t = 0.0)]
     speed_variation: f64,
     /// Replace a scan already in --out.

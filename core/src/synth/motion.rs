@@ -194,8 +194,9 @@ mod tests {
             let mean = 7.0 / 100.0;
             assert!((steps.iter().sum::<f64>() - 7.0).abs() < 1e-9);
             let (lo, hi) = steps.iter().fold((f64::MAX, 0.0f64), |(l, h), &s| (l.min(s), h.max(s)));
-            // Within the curve's range, and it does vary.
-            assert!(lo > 0.0 && hi < 1.6 * mean / 0.4 && hi - lo > 0.2 * mean, "seed {seed}: {lo} to {hi}");
+            // Within the curve's range (1 -/+ 0.6 before the steps are scaled to the total), and it
+            // does vary.
+            assert!(lo > 0.0 && hi / lo <= 1.6 / 0.4 + 1e-9 && hi - lo > 0.2 * mean, "seed {seed}: {lo} to {hi}");
             // Smooth: no step differs from the one before it by more than a tenth of the mean.
             assert!(steps.windows(2).all(|w| (w[1] - w[0]).abs() < 0.1 * mean), "seed {seed}");
         }
