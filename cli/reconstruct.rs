@@ -335,10 +335,12 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
             eprintln!(
                 "the reconstruction failed: too many frames lost track. Usual causes: too little texture for the matches, masks that miss the object, or motion too fast between frames; see report.json's \"frames\""
             );
-            if config.steps_per_group < FAST_TURN_STEPS {
-                // Measured on synthetic boxes turning 7 degrees a frame (README, "other motions").
+            // The quality preset's steps a frame kept fast-turning boxes the default lost (README,
+            // "other motions").
+            let fast_turn_steps = Preset::Quality.pose_free_config().steps_per_group;
+            if config.steps_per_group < fast_turn_steps {
                 eprintln!(
-                    "if the object is well textured and turns fast (several degrees a frame), give each frame more training: --steps {FAST_TURN_STEPS} (or --preset quality)"
+                    "if the object is well textured and turns fast (several degrees a frame), give each frame more training: --steps {fast_turn_steps} (or --preset quality)"
                 );
             }
             return Ok(ExitCode::from(3));
@@ -346,9 +348,6 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
-
-/// Steps per added frame that kept track of fast-turning boxes the default's 40 lost.
-const FAST_TURN_STEPS: usize = 80;
 
 /// The pose-free settings of a preset.
 pub fn pose_free_preset(preset: PresetArg) -> PoseFreeConfig {
