@@ -107,6 +107,11 @@ fn pose_free_reconstruction_recovers_the_trajectory_and_shape() {
     {
         assert!(phases.contains(&p), "phase {p} missing from {phases:?}");
     }
+    // One entry per phase: the two adjustments and their two surface fits are one phase each.
+    let mut unique = phases.clone();
+    unique.sort_unstable();
+    unique.dedup();
+    assert_eq!(unique.len(), phases.len(), "a phase listed twice in {phases:?}");
     let virtual_poses: serde_json::Value = read_json(&out.join("virtual_poses.json"));
     assert_eq!(virtual_poses["frames"].as_array().map(Vec::len), Some(40));
     // Measured (release, AMD EPYC): auc_ate 9.73, rpe_r 0.18 deg, hd_rmse 1.23 mm with the bundle

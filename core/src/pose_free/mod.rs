@@ -943,14 +943,17 @@ pub fn reconstruct_pose_free_resumable(
     }
     // The surface fitted afresh to each adjustment's poses, held fixed (None: the fit failed, or
     // there is none to do, and the refinement's surface stands in).
+    // One phase for all the fits (one per adjustment), as the adjustments are one phase.
     let mut fitted_surfaces = Vec::new();
+    let fits_start = Instant::now();
     for (_, adjusted) in &candidates {
         let Some(fit) = &config.surface_fit else {
             fitted_surfaces.push(None);
             continue;
         };
-        progress(Progress::Phase("surface fit"));
-        let t = Instant::now();
+        if fitted_surfaces.is_empty() {
+            progress(Progress::Phase("surface fit"));
+        }
         let fixed = fill_missing(adjusted);
         let mut fit = fit.clone();
         fit.seed = config.seed;
@@ -970,7 +973,9 @@ pub fn reconstruct_pose_free_resumable(
                 fitted_surfaces.push(None);
             }
         }
-        phases.push(PhaseTime { phase: "surface fit", wall_s: t.elapsed().as_secs_f64() });
+    }
+    if config.surface_fit.is_some() && !candidates.is_empty() {
+        phases.push(PhaseTime { phase: "surface fit", wall_s: fits_start.elapsed().as_secs_f64() });
     }
     progress(Progress::Phase("meshing"));
     let t4 = Instant::now();
