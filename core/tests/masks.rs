@@ -232,3 +232,50 @@ fn shared_scans_iou_table() {
         println!("{r}");
     }
 }
+
+/// The first cut alone (frame 0, the clicks `user_clicks` gives), over many seeds: the start every
+/// tracked scan depends on. `FMOV_FIRST_CUT_SEEDS` (default 1-20) and `FMOV_MASK_OBJECTS` pick the
+/// scans. Prints each scan's IoU and clicks, then the count at or above 0.9.
+#[test]
+#[ignore = "a minute or two; measures the first cut on many synthetic scans"]
+fn first_cut_iou_table() {
+    use fmov_core::masks::segment::Segmenter;
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| {
+        "005_tomato_soup_can,006_mustard_bottle,009_gelatin_box,003_cracker_box,004_sugar_box,011_banana".into()
+    });
+    let seeds: Vec<u64> = std::env::var("FMOV_FIRST_CUT_SEEDS")
+        .ok()
+        .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
+        .unwrap_or_else(|| (1..=20).collect());
+    let (mut good, mut all, mut sum) = (0, 0, 0.0);
+    for name in objects.split(',') {
+        let mesh = fmov_core::mesh::TriMesh::load(&shared.join("ycb").join(name).join("mesh.obj")).expect("mesh");
+        for &seed in &seeds {
+            let dir = tempfile::tempdir().expect("tempdir");
+            // One frame: the first of a 100-frame scan of the same seed, had its motion no part in it.
+            let options =
+                SynthOptions { frames: 1, seed, occluder: true, moving_camera: true, ..SynthOptions::default() };
+            fmov_core::synth::synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
+            let scan = Scan::open(dir.path()).expect("scan");
+            let truth = Mask::from_grey(&scan.load_mask(0).expect("mask").expect("ground-truth mask"));
+            let clicks = user_clicks(&scan, 0, &truth, false);
+            let image = scan.load_frame(0).expect("frame");
+            let mask = GraphCutSegmenter::default().segment(&image, &clicks, None).expect("segment");
+            let iou = mask.iou(&truth);
+            println!("first cut {name} seed {seed}: IoU {iou:.3}, clicks {clicks:?}");
+            if let Some(keep) =
+                std::env::var_os("FMOV_MASK_KEEP").map(|k| PathBuf::from(k).join(format!("{name}_{seed}")))
+            {
+                std::fs::create_dir_all(&keep).expect("keep");
+                image.save(keep.join("frame.png")).expect("frame");
+                mask.to_grey().save(keep.join("mask.png")).expect("mask");
+                truth.to_grey().save(keep.join("truth.png")).expect("truth");
+            }
+            all += 1;
+            sum += iou;
+            good += usize::from(iou >= 0.9);
+        }
+    }
+    println!("first cut: {good} of {all} at IoU >= 0.9, mean {:.3}", sum / all as f64);
+}
