@@ -7,8 +7,8 @@ use fmov_core::matching::{MATCHES_FILE, MatchSet, match_scan_builtin};
 use fmov_core::mesh::TriMesh;
 use fmov_core::pose_free::cameras::CameraModel;
 use fmov_core::pose_free::{
-    POSE_FREE_CHECKPOINT, POSE_GRAPH_DEPTH_UNCERTAINTY, POSE_GRAPH_GUARD_IOU, PoseFreeConfig, PoseFreeResult,
-    reconstruct_pose_free_resumable,
+    POSE_FREE_CHECKPOINT, POSE_GRAPH_DEPTH_UNCERTAINTY, POSE_GRAPH_GUARD_IOU, PROGRESSIVE_ADJUST_EVERY, PoseFreeConfig,
+    PoseFreeResult, reconstruct_pose_free_resumable,
 };
 use fmov_core::reconstruct::Progress;
 use fmov_core::scan::Scan;
@@ -67,6 +67,10 @@ pub struct MethodArgs {
     /// Keep the refinement's poses as they are: skip the bundle adjustment on the matches after it.
     #[arg(long)]
     pub(crate) no_bundle_adjust: bool,
+    /// Adjust progressive training's poses to the matches every 5 frames (a bundle adjustment in the
+    /// ray cameras; off by default: see the README's "progressive adjustment").
+    #[arg(long)]
+    pub(crate) progressive_adjust: bool,
 }
 
 impl MethodArgs {
@@ -83,6 +87,9 @@ impl MethodArgs {
         c.loop_closures &= !self.no_loop_closures;
         c.pose_graph &= !self.no_pose_graph;
         c.bundle_adjust &= !self.no_bundle_adjust;
+        if self.progressive_adjust {
+            c.progressive_bundle_every = PROGRESSIVE_ADJUST_EVERY;
+        }
         if self.no_pose_graph_guard {
             c.pose_graph_guard = None;
         } else if self.pose_graph_guard {

@@ -7,6 +7,7 @@ pub mod cameras;
 pub mod checkpoint;
 pub mod diagnose;
 pub mod pose_graph;
+pub mod progressive_bundle;
 pub mod register;
 pub mod to_real;
 
@@ -63,6 +64,14 @@ pub struct PoseFreeConfig {
     /// corrected as the shape improves. 0: never. Measured on the 100-frame occluded can: every 5
     /// groups took AUC_ATE from 3.48 to 4.27; every 2 lost frames 90-98.
     pub consolidate_every: usize,
+    /// Every this many groups (0: never, the default), the poses of the frames added so far are
+    /// adjusted to their matches (`progressive_bundle`: the bundle adjustment of step 7, in the ray
+    /// cameras, with `bundle`'s settings), the shape re-fitted to them with the poses held
+    /// (`consolidate_steps`), and training goes on from there. Off by default: progressive
+    /// training's rotations come out far closer to the truth, but end to end the fast gelatin box
+    /// lost its translations and the steady one got slightly worse (README, "progressive adjustment").
+    #[serde(default)]
+    pub progressive_bundle_every: usize,
     pub consolidate_steps: usize,
     /// A new frame starts where its matches to trained frames place it on the current surface
     /// (RANSAC EPnP, `register`) rather than at constant velocity, when enough of them agree.
@@ -243,6 +252,7 @@ impl Default for PoseFreeConfig {
             final_steps: 200,
             consolidate_every: 5,
             consolidate_steps: 60,
+            progressive_bundle_every: 0,
             track_steps: 0,
             register: true,
             register_threshold_px: 4.0,
@@ -563,6 +573,7 @@ pub fn reconstruct_pose_free_resumable(
             trainer.use_pose_mlp(poses, (config.camera != CameraModel::Real).then(|| views.clone()));
             trainer.set_matches(pair_rays.clone());
             trainer.anneal_steps = anneal_steps;
+            let mut adjustments = ProgressiveAdjustments::default();
             for (g, group) in groups.iter().enumerate().skip(next_group) {
                 // Where the group starts from: the motion so far, and the state to go back to if training
                 // throws a frame (below). A held group cannot: its poses do not move.
@@ -653,6 +664,35 @@ pub fn reconstruct_pose_free_resumable(
                         preview,
                     })));
                 }
+                if config.progressive_bundle_every > 0
+                    && g > 0
+                    && g % config.progressive_bundle_every == 0
+                    && added.len() >= PROGRESSIVE_BUNDLE_MIN_FRAMES
+                {
+                    let t = Instant::now();
+                    let mut is_added = vec![false; n];
+                    added.iter().for_each(|&f| is_added[f] = true);
+                    let pairs = progressive_bundle::in_ray_cameras(&pair_rays, &views, &is_added);
+                    let done =
+                        progressive_bundle::adjust_added(&mut trainer, &pairs, focal, first, &added, &config.bundle);
+                    adjustments.record(done.as_ref(), t.elapsed().as_secs_f64());
+                    if done.is_some() && config.consolidate_steps > 0 {
+                        // The shape follows the adjusted poses before they may move again: fitted to
+                        // the old ones, it would pull them back (or throw a frame) in the next groups.
+                        if let Some(m) = trainer.pose_mlp_mut() {
+                            m.frozen = true;
+                        }
+                        let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
+                        let refit = run_block(&mut trainer, pool, config.consolidate_steps, cancel, &mut |s| {
+                            samples += s.samples;
+                            progress(Progress::Step(*s));
+                        });
+                        if let Some(m) = trainer.pose_mlp_mut() {
+                            m.frozen = false;
+                        }
+                        refit.map_err(|e| e.at_frame(group[0]))?;
+                    }
+                }
                 if config.consolidate_every > 0 && g > 0 && g % config.consolidate_every == 0 {
                     // Undone if it throws a step, as a group's training would be: with every frame's
                     // pose free, the frames held on a textureless stretch have nothing but the colour
@@ -733,6 +773,9 @@ pub fn reconstruct_pose_free_resumable(
                     checkpoint::save(path, &trainer.state(&fingerprint), &state)?;
                     last_save = Instant::now();
                 }
+            }
+            if let Some(summary) = adjustments.summary() {
+                progress(Progress::Warning(summary));
             }
             // All frames together, newest and oldest alike.
             let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
@@ -1067,6 +1110,46 @@ pub fn reconstruct_pose_free_resumable(
     })
 }
 
+/// A progressive adjustment needs a few frames' matches to tell a turn from relief.
+const PROGRESSIVE_BUNDLE_MIN_FRAMES: usize = 8;
+
+/// What the adjustments during progressive training did, for one line at its end.
+#[derive(Debug, Default)]
+struct ProgressiveAdjustments {
+    applied: usize,
+    refused: usize,
+    /// Each applied one's median and largest turn of a frame, degrees.
+    moved: Vec<(f64, f64)>,
+    seconds: f64,
+}
+
+impl ProgressiveAdjustments {
+    fn record(&mut self, report: Option<&bundle::BundleReport>, seconds: f64) {
+        self.seconds += seconds;
+        match report {
+            Some(r) => {
+                self.applied += 1;
+                self.moved.push((r.moved_median_deg, r.moved_max_deg));
+            }
+            None => self.refused += 1,
+        }
+    }
+
+    fn summary(&self) -> Option<String> {
+        if self.applied + self.refused == 0 {
+            return None;
+        }
+        let mut medians: Vec<f64> = self.moved.iter().map(|m| m.0).collect();
+        medians.sort_by(f64::total_cmp);
+        let median = medians.get(medians.len() / 2).copied().unwrap_or(0.0);
+        let most = self.moved.iter().map(|m| m.1).fold(0.0, f64::max);
+        Some(format!(
+            "progressive training's poses adjusted to the matches {} times ({} more found nothing to adjust on or left the matches too far off), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
+            self.applied, self.refused, self.seconds
+        ))
+    }
+}
+
 /// Why a block of steps stopped.
 enum BlockError {
     Cancelled(usize),
@@ -1163,7 +1246,12 @@ fn register_group(
         if let Some(r) = found.filter(|r| near_constant_velocity(mlp, f, &r.pose, typical))
             && let Some(m) = trainer.pose_mlp_mut()
         {
-            m.add_frame_at(f, &r.pose, None);
+            // Beside frames the progressive adjustment moved off the axis, the measured offset too.
+            if config.progressive_bundle_every > 0 {
+                m.move_frame_to(f, &r.pose);
+            } else {
+                m.add_frame_at(f, &r.pose, None);
+            }
         }
     }
 }
@@ -1212,6 +1300,9 @@ fn solve_pose_graph(
 
 /// `pose_graph_guard` as `--pose-graph-guard` sets it.
 pub const POSE_GRAPH_GUARD_IOU: f64 = 0.04;
+
+/// `progressive_bundle_every` as `--progressive-adjust` sets it (the consolidation's cadence).
+pub const PROGRESSIVE_ADJUST_EVERY: usize = 5;
 
 /// `pose_graph_depth_uncertainty` as `--uncertain-depth-rotations` sets it (not tuned: the one value
 /// tried, about the gelatin box's depth noise).

@@ -106,10 +106,14 @@ impl MlpPoses {
 
     /// Adds frame f to training, starting it where `previous` (the last frames trained, oldest first)
     /// extrapolate to at constant velocity; `offset` (x / z, y / z of the object centre), when known,
-    /// places it off the axis (six DoF).
+    /// places it off the axis (six DoF). With four DoF it starts on the axis, unless the last of
+    /// `previous` was moved off it ([`Self::move_frame_to`]): then at that frame's offset.
     pub fn add_frame(&mut self, f: usize, previous: &[usize], offset: Option<[f64; 2]>) {
         let target = self.extrapolate(f, previous);
-        self.add_frame_at(f, &target, offset);
+        // A predecessor moved off the axis (`move_frame_to`) passes its offset on.
+        let inherited = previous.last().is_some_and(|&p| self.anchors[p].offset != [0.0; 2]);
+        let keep = self.net.config.six_dof || inherited;
+        self.place(f, &target, offset, keep);
     }
 
     /// Where frame f would be at constant velocity from `previous` (oldest first): the last step's
@@ -155,6 +159,18 @@ impl MlpPoses {
     /// anchor takes up the difference from what the network predicts. With four DoF only the
     /// target's rotation and depth count (the centre stays on the axis).
     pub fn add_frame_at(&mut self, f: usize, target: &Isometry3<f64>, offset: Option<[f64; 2]>) {
+        self.place(f, target, offset, self.net.config.six_dof);
+    }
+
+    /// Moves frame f to `target` exactly, its centre's offset from the axis included even with four
+    /// DoF, where the offset then stays fixed (the network does not learn it): for poses measured
+    /// elsewhere (`pose_free::progressive_bundle`) that put the object centre beside the mask centre
+    /// the virtual camera looks at.
+    pub fn move_frame_to(&mut self, f: usize, target: &Isometry3<f64>) {
+        self.place(f, target, None, true);
+    }
+
+    fn place(&mut self, f: usize, target: &Isometry3<f64>, offset: Option<[f64; 2]>, keep_offset: bool) {
         // Moving a pinned frame unpins it: the anchor holds its pose again.
         if let Some(pin) = self.pins.get_mut(f) {
             *pin = None;
@@ -165,7 +181,7 @@ impl MlpPoses {
         self.anchors[f] = Anchor {
             rotation: UnitQuaternion::from_scaled_axis(vec3(o.rotation)).inverse() * target.rotation,
             log_distance: (t.z / (self.base[f] * f64::from(o.distance))).ln(),
-            offset: if self.net.config.six_dof {
+            offset: if keep_offset {
                 [offset[0] - f64::from(o.offset[0]), offset[1] - f64::from(o.offset[1])]
             } else {
                 [0.0; 2]
@@ -310,6 +326,37 @@ mod tests {
         let shift = (before[1].translation.vector - poses.pose(1).translation.vector).norm();
         assert!(shift < 1e-9, "{shift}");
         assert!(poses.is_pinned(1) && !poses.is_pinned(2) && !poses.is_pinned(7));
+    }
+
+    #[test]
+    fn a_frame_moved_to_a_measured_pose_keeps_its_offset_with_four_dof() {
+        let mut poses = MlpPoses::new(PoseMlpConfig::default(), vec![2.0; 3], 1e-3, 2);
+        poses.add_frame(0, &[], None);
+        poses.add_frame(1, &[0], None);
+        let target = Isometry3::from_parts(
+            Translation3::new(0.03, -0.02, 2.1),
+            UnitQuaternion::from_euler_angles(0.1, 0.2, -0.05),
+        );
+        // Placed as a new frame, four DoF put its centre back on the axis...
+        poses.add_frame_at(1, &target, None);
+        assert!(poses.pose(1).translation.x.abs() < 1e-9);
+        // ...moved to a measured pose, it is exactly there, and stays there as the network learns
+        // (but for what the network's own rotation and distance then do).
+        poses.move_frame_to(1, &target);
+        let there = poses.pose(1);
+        assert!((there.translation.vector - target.translation.vector).norm() < 1e-9);
+        assert!(there.rotation.angle_to(&target.rotation) < 1e-9);
+        let before = poses.pose(1);
+        poses.apply_gradients(&[[0.0; 6], [0.1, 0.0, 0.0, 0.0, 0.0, 0.01], [0.0; 6]], 1.0);
+        let after = poses.pose(1);
+        let (x, y) = (after.translation.x / after.translation.z, after.translation.y / after.translation.z);
+        let (x0, y0) = (before.translation.x / before.translation.z, before.translation.y / before.translation.z);
+        assert!((x - x0).abs() < 1e-9 && (y - y0).abs() < 1e-9, "the offset is not learned with four DoF");
+        // The next frame starts beside it, at its offset, not back on the axis.
+        poses.add_frame(2, &[0, 1], None);
+        let next = poses.pose(2);
+        let (x2, y2) = (next.translation.x / next.translation.z, next.translation.y / next.translation.z);
+        assert!((x2 - x).abs() < 1e-9 && (y2 - y).abs() < 1e-9, "({x2}, {y2}) against ({x}, {y})");
     }
 
     #[test]

@@ -1,0 +1,99 @@
+//! The poses of the frames added so far adjusted to their matches during progressive training
+//! (the bundle adjustment of step 7, run in the ray cameras every few groups).
+//!
+//! Why: a new frame's pose is fitted against the shape trained so far, and an early shape with the
+//! wrong relief explains the image motion with the wrong turn (a flatter surface, a larger one); the
+//! error is carried on frame after frame, and where the turn is fast one step runs away and the run
+//! loses track. Two views cannot tell a turn from relief either (an object a fraction of the frame
+//! wide is nearly affine), but the matches of many frames together can, with free points in place
+//! of the shape. The trainer's shape then follows the adjusted poses.
+
+use super::bundle::{BundleConfig, BundleReport, bundle_adjust};
+use crate::train::trainer::{MatchEnds, PairRays, Trainer};
+use nalgebra::{Matrix3, Vector3};
+
+/// An adjustment that leaves the matches further off than this (median, pixels) is not applied.
+const MAX_MEDIAN_PX: f64 = 2.0;
+
+/// The matches between frames both in `added`, their ends on the normalised image planes of the
+/// two frames' ray cameras (`views`: raw direction -> ray direction), where the Pose MLP's poses
+/// live.
+pub fn in_ray_cameras(pairs: &[PairRays], views: &[Matrix3<f64>], added: &[bool]) -> Vec<PairRays> {
+    let on_plane = |view: &Matrix3<f64>, d: &Vector3<f32>| {
+        let r = view * d.cast::<f64>();
+        [r.x / r.z, r.y / r.z]
+    };
+    pairs
+        .iter()
+        .filter(|p| added[p.a] && added[p.b])
+        .map(|p| PairRays {
+            a: p.a,
+            b: p.b,
+            loop_closure: p.loop_closure,
+            points: p
+                .points
+                .iter()
+                .map(|m| MatchEnds {
+                    norm_a: on_plane(&views[p.a], &m.dir_a),
+                    norm_b: on_plane(&views[p.b], &m.dir_b),
+                    ..*m
+                })
+                .collect(),
+        })
+        .collect()
+}
+
+/// Adjusts the Pose MLP's poses of `added` to the matches in `pairs` (ray-camera planes, from
+/// [`in_ray_cameras`]), frame `gauge` held, and moves the frames there (pinned frames stay pinned,
+/// at their new pose). None, and nothing moved, when there is nothing to adjust on or the
+/// adjustment leaves the matches more than [`MAX_MEDIAN_PX`] off.
+pub fn adjust_added(
+    trainer: &mut Trainer,
+    pairs: &[PairRays],
+    focal: f64,
+    gauge: usize,
+    added: &[usize],
+    config: &BundleConfig,
+) -> Option<BundleReport> {
+    let mlp = trainer.pose_mlp()?;
+    let mut poses = vec![None; mlp.frames()];
+    for &f in added {
+        poses[f] = Some(mlp.pose(f));
+    }
+    let gauge = if poses[gauge].is_some() { gauge } else { *added.first()? };
+    let (adjusted, report) = bundle_adjust(&poses, pairs, focal, gauge, config)?;
+    if report.median_px_after > MAX_MEDIAN_PX {
+        return None;
+    }
+    let mlp = trainer.pose_mlp_mut()?;
+    for &f in added {
+        if let Some(pose) = adjusted[f] {
+            let pinned = mlp.is_pinned(f);
+            mlp.move_frame_to(f, &pose);
+            if pinned {
+                mlp.pin(f);
+            }
+        }
+    }
+    Some(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matches_are_put_on_the_ray_cameras_planes_and_only_between_added_frames() {
+        let dir = |x: f32, y: f32| Vector3::new(x, y, 1.0).normalize();
+        let m = MatchEnds { dir_a: dir(0.1, -0.2), dir_b: dir(0.05, 0.0), norm_a: [0.0; 2], norm_b: [0.0; 2] };
+        let pair = |a, b| PairRays { a, b, points: vec![m], loop_closure: false };
+        // Frame 1's ray camera: the raw direction scaled by 2 across and shifted (a crop's shear).
+        let shear = Matrix3::new(2.0, 0.0, -0.1, 0.0, 2.0, 0.3, 0.0, 0.0, 1.0);
+        let views = [Matrix3::identity(), shear, Matrix3::identity()];
+        let out = in_ray_cameras(&[pair(0, 1), pair(1, 2)], &views, &[true, true, false]);
+        assert_eq!(out.len(), 1, "frame 2 is not added");
+        let p = &out[0].points[0];
+        assert!((p.norm_a[0] - 0.1).abs() < 1e-6 && (p.norm_a[1] + 0.2).abs() < 1e-6);
+        assert!((p.norm_b[0] - 0.0).abs() < 1e-6 && (p.norm_b[1] - 0.3).abs() < 1e-6, "{:?}", p.norm_b);
+    }
+}
