@@ -343,6 +343,13 @@ fn run_pose_free(args: &Args, scan: &Scan, start: Instant) -> Result<ExitCode> {
                     "if the object is well textured and turns fast (several degrees a frame), give each frame more training: --steps {fast_turn_steps} (or --preset quality)"
                 );
             }
+            // So did adjusting progressive training's poses to the matches (README, "the bundle
+            // adjustment during progressive training").
+            if config.progressive_bundle_every == 0 && config.match_loss {
+                eprintln!(
+                    "or adjust progressive training's poses to the matches as it goes: --progressive-adjust (off by default)"
+                );
+            }
             return Ok(ExitCode::from(3));
         }
     }

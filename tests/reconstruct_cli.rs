@@ -178,6 +178,7 @@ fn a_scan_that_cannot_be_tracked_is_diagnosed() {
     assert!(err.contains("the reconstruction failed"), "{err}");
     // With fewer steps a frame than fast turns need, it says how to give them more.
     assert!(err.contains("--steps 80"), "{err}");
+    assert!(err.contains("--progressive-adjust"), "{err}");
 }
 
 #[test]
