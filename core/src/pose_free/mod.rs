@@ -67,9 +67,10 @@ pub struct PoseFreeConfig {
     /// Every this many groups (0: never, the default), the poses of the frames added so far are
     /// adjusted to their matches (`progressive_bundle`: the bundle adjustment of step 7, in the ray
     /// cameras, with `bundle`'s settings), the shape re-fitted to them with the poses held
-    /// (`consolidate_steps`), and training goes on from there. Off by default: progressive
-    /// training's rotations come out far closer to the truth, but end to end the fast gelatin box
-    /// lost its translations and the steady one got slightly worse (README, "progressive adjustment").
+    /// (`consolidate_steps`), and training goes on from there. It kept the two fast-turning boxes
+    /// the default loses, and left the steady gelatin box as it was; off by default until it has run
+    /// on every scan of the README's table (README, "the bundle adjustment during progressive
+    /// training").
     #[serde(default)]
     pub progressive_bundle_every: usize,
     pub consolidate_steps: usize,
