@@ -159,6 +159,10 @@ fn bad_clicks_are_refused_clearly() {
     assert!(err.to_string().contains("frame 7 does not exist"), "{err}");
 }
 
+/// The shared YCB objects the mask tables measure (comma-separated, as `FMOV_MASK_OBJECTS` takes them).
+const YCB_OBJECTS: &str =
+    "005_tomato_soup_can,006_mustard_bottle,009_gelatin_box,003_cracker_box,004_sugar_box,011_banana";
+
 /// The measurement on 100-frame occluded scans with a moving camera and on the Blender scan:
 /// one positive click on frame 0 (plus up to two negative ones), the per-frame IoU curve, the mean,
 /// the worst frame and the time per frame. Needs `../shared/data`; run it in a release build:
@@ -169,9 +173,7 @@ fn bad_clicks_are_refused_clearly() {
 #[ignore = "minutes; measures the README's mask table on the shared scans"]
 fn shared_scans_iou_table() {
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
-    let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| {
-        "005_tomato_soup_can,006_mustard_bottle,009_gelatin_box,003_cracker_box,004_sugar_box,011_banana,blender".into()
-    });
+    let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| format!("{YCB_OBJECTS},blender"));
     let mut rows = Vec::new();
     for name in objects.split(',') {
         let dir = tempfile::tempdir().expect("tempdir");
@@ -241,9 +243,7 @@ fn shared_scans_iou_table() {
 fn first_cut_iou_table() {
     use fmov_core::masks::segment::Segmenter;
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
-    let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| {
-        "005_tomato_soup_can,006_mustard_bottle,009_gelatin_box,003_cracker_box,004_sugar_box,011_banana".into()
-    });
+    let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| YCB_OBJECTS.into());
     let seeds: Vec<u64> = std::env::var("FMOV_FIRST_CUT_SEEDS")
         .ok()
         .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())

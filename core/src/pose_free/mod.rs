@@ -429,7 +429,7 @@ const IDENTITY: Normalisation = Normalisation::IDENTITY;
 /// A bundle adjustment whose poses leave the matches further off than this (pixels, median) is not
 /// kept: the matcher's checks keep matches within about a pixel of one epipolar geometry, and the
 /// adjusted synthetic and Blender scans end at 0.15-0.39 px.
-const MAX_BUNDLE_MEDIAN_PX: f64 = 2.0;
+pub(crate) const MAX_BUNDLE_MEDIAN_PX: f64 = 2.0;
 const MAX_ROLLBACKS: usize = 3;
 /// A frame with fewer matches than this to the frames trained before it has "few matches": its pose
 /// is held while its group trains, and a shape reset waits for a newest frame with more.
@@ -674,24 +674,35 @@ pub fn reconstruct_pose_free_resumable(
                     let mut is_added = vec![false; n];
                     added.iter().for_each(|&f| is_added[f] = true);
                     let pairs = progressive_bundle::in_ray_cameras(&pair_rays, &views, &is_added);
-                    let done =
+                    let before = trainer.pose_mlp().cloned();
+                    let mut done =
                         progressive_bundle::adjust_added(&mut trainer, &pairs, focal, first, &added, &config.bundle);
+                    // Undone where it throws a step, as a group's training would be: a frame with
+                    // few matches is barely held by the solve, and its neighbours' evidence can
+                    // swing it far (the Blender scan's held stretches: a frame turned 104 degrees).
+                    if let (Ok(_), Some(before), Some(typical)) = (&done, before, typical)
+                        && let Some((f, d)) = trainer.pose_mlp().and_then(|m| thrown_step(&before, m, &added, typical))
+                    {
+                        progress(Progress::Warning(format!(
+                            "adjusting the poses to the matches after frame {} turned frame {f} {d:.0} degrees in one \
+                             step (typical step {:.1}): undone",
+                            group[group.len() - 1],
+                            typical.to_degrees()
+                        )));
+                        if let Some(m) = trainer.pose_mlp_mut() {
+                            *m = before;
+                        }
+                        done = Err(progressive_bundle::NotAdjusted::ThrewStep);
+                    }
                     adjustments.record(done.as_ref(), t.elapsed().as_secs_f64());
-                    if done.is_some() && config.consolidate_steps > 0 {
+                    if done.is_ok() && config.consolidate_steps > 0 {
                         // The shape follows the adjusted poses before they may move again: fitted to
                         // the old ones, it would pull them back (or throw a frame) in the next groups.
-                        if let Some(m) = trainer.pose_mlp_mut() {
-                            m.frozen = true;
-                        }
-                        let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
-                        let refit = run_block(&mut trainer, pool, config.consolidate_steps, cancel, &mut |s| {
+                        fit_shape_to_poses(&mut trainer, &added, config.consolidate_steps, cancel, &mut |s| {
                             samples += s.samples;
                             progress(Progress::Step(*s));
-                        });
-                        if let Some(m) = trainer.pose_mlp_mut() {
-                            m.frozen = false;
-                        }
-                        refit.map_err(|e| e.at_frame(group[0]))?;
+                        })
+                        .map_err(|e| e.at_frame(group[0]))?;
                     }
                 }
                 if config.consolidate_every > 0 && g > 0 && g % config.consolidate_every == 0 {
@@ -735,23 +746,18 @@ pub fn reconstruct_pose_free_resumable(
                     progress(Progress::Warning(format!(
                         "shape reset after frame {newest} (turned {turned:.0} degrees)"
                     )));
-                    if let Some(m) = trainer.pose_mlp_mut() {
-                        m.frozen = true;
-                        if config.pin_at_reset {
-                            added.iter().for_each(|&f| m.pin(f));
-                        }
+                    if config.pin_at_reset
+                        && let Some(m) = trainer.pose_mlp_mut()
+                    {
+                        added.iter().for_each(|&f| m.pin(f));
                     }
-                    let pool = RayPool { newest: added.clone(), earlier: Vec::new(), newest_fraction: 1.0 };
                     let anneal_from = trainer.step;
                     trainer.anneal_steps = Some(anneal_from + config.recovery_steps / 2);
-                    run_block(&mut trainer, pool, config.recovery_steps, cancel, &mut |s| {
+                    fit_shape_to_poses(&mut trainer, &added, config.recovery_steps, cancel, &mut |s| {
                         samples += s.samples;
                         progress(Progress::Step(*s));
                     })
                     .map_err(|e| e.at_frame(newest))?;
-                    if let Some(m) = trainer.pose_mlp_mut() {
-                        m.frozen = false;
-                    }
                 }
                 if let Some(path) = checkpoint
                     && last_save.elapsed().as_secs_f64() >= config.checkpoint_every_s
@@ -1118,35 +1124,47 @@ const PROGRESSIVE_BUNDLE_MIN_FRAMES: usize = 8;
 #[derive(Debug, Default)]
 struct ProgressiveAdjustments {
     applied: usize,
-    refused: usize,
+    /// Those not applied, by why: nothing to adjust on, the matches not connecting the frames,
+    /// the matches left too far off, a step thrown.
+    not_applied: [usize; 4],
     /// Each applied one's median and largest turn of a frame, degrees.
     moved: Vec<(f64, f64)>,
     seconds: f64,
 }
 
 impl ProgressiveAdjustments {
-    fn record(&mut self, report: Option<&bundle::BundleReport>, seconds: f64) {
+    fn record(&mut self, done: Result<&bundle::BundleReport, &progressive_bundle::NotAdjusted>, seconds: f64) {
+        use progressive_bundle::NotAdjusted;
         self.seconds += seconds;
-        match report {
-            Some(r) => {
+        match done {
+            Ok(r) => {
                 self.applied += 1;
                 self.moved.push((r.moved_median_deg, r.moved_max_deg));
             }
-            None => self.refused += 1,
+            Err(why) => {
+                let i = match why {
+                    NotAdjusted::Nothing => 0,
+                    NotAdjusted::Disconnected => 1,
+                    NotAdjusted::TooFarOff => 2,
+                    NotAdjusted::ThrewStep => 3,
+                };
+                self.not_applied[i] += 1;
+            }
         }
     }
 
     fn summary(&self) -> Option<String> {
-        if self.applied + self.refused == 0 {
+        if self.applied + self.not_applied.iter().sum::<usize>() == 0 {
             return None;
         }
         let mut medians: Vec<f64> = self.moved.iter().map(|m| m.0).collect();
         medians.sort_by(f64::total_cmp);
         let median = medians.get(medians.len() / 2).copied().unwrap_or(0.0);
         let most = self.moved.iter().map(|m| m.1).fold(0.0, f64::max);
+        let [nothing, disconnected, far, thrown] = self.not_applied;
         Some(format!(
-            "progressive training's poses adjusted to the matches {} times ({} more found nothing to adjust on or left the matches too far off), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
-            self.applied, self.refused, self.seconds
+            "progressive training's poses adjusted to the matches {} times ({nothing} more found nothing to adjust on, {disconnected} found frames the matches do not connect, {far} left the matches too far off, {thrown} threw a step), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
+            self.applied, self.seconds
         ))
     }
 }
@@ -1436,6 +1454,27 @@ fn train_group(
         m.frozen = false;
     }
     Ok(())
+}
+
+/// `steps` steps on the rays of all of `added` alike with the Pose MLP held: the shape follows
+/// poses that have just moved (an adjustment) or a shape that has just been reset, before either
+/// may pull the other again.
+fn fit_shape_to_poses(
+    trainer: &mut Trainer,
+    added: &[usize],
+    steps: usize,
+    cancel: &AtomicBool,
+    on_step: &mut dyn FnMut(&StepStats),
+) -> Result<(), BlockError> {
+    if let Some(m) = trainer.pose_mlp_mut() {
+        m.frozen = true;
+    }
+    let pool = RayPool { newest: added.to_vec(), earlier: Vec::new(), newest_fraction: 1.0 };
+    let fitted = run_block(trainer, pool, steps, cancel, on_step);
+    if let Some(m) = trainer.pose_mlp_mut() {
+        m.frozen = false;
+    }
+    fitted
 }
 
 /// `steps` steps on `pool` with a fresh warm-up + cosine schedule; a non-finite step rolls the

@@ -8,12 +8,10 @@
 //! wide is nearly affine), but the matches of many frames together can, with free points in place
 //! of the shape. The trainer's shape then follows the adjusted poses.
 
+use super::MAX_BUNDLE_MEDIAN_PX;
 use super::bundle::{BundleConfig, BundleReport, bundle_adjust};
 use crate::train::trainer::{MatchEnds, PairRays, Trainer};
 use nalgebra::{Matrix3, Vector3};
-
-/// An adjustment that leaves the matches further off than this (median, pixels) is not applied.
-const MAX_MEDIAN_PX: f64 = 2.0;
 
 /// The matches between frames both in `added`, their ends on the normalised image planes of the
 /// two frames' ray cameras (`views`: raw direction -> ray direction), where the Pose MLP's poses
@@ -43,10 +41,50 @@ pub fn in_ray_cameras(pairs: &[PairRays], views: &[Matrix3<f64>], added: &[bool]
         .collect()
 }
 
+/// Why [`adjust_added`] moved nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NotAdjusted {
+    /// No Pose MLP, or no points seen in enough frames to adjust on.
+    Nothing,
+    /// The matched frames fall apart into groups with no match between them (a stretch without
+    /// texture): nothing ties the groups' turns to each other but the solve's priors, and it
+    /// turned whole stretches by them (the Blender scan: a frame by 104 degrees, every frame lost).
+    Disconnected,
+    /// The adjusted poses leave the matches more than [`MAX_BUNDLE_MEDIAN_PX`] off.
+    TooFarOff,
+    /// The adjustment threw a step (the caller's guard, as after a group's training): undone.
+    ThrewStep,
+}
+
+/// Whether the frames that have matches in `pairs` are all joined through them (one connected
+/// component of the match graph; frames with no match at all are left out: the solve's
+/// acceleration prior carries them between their neighbours).
+pub fn matches_connect(pairs: &[PairRays]) -> bool {
+    let frames = pairs.iter().map(|p| p.a.max(p.b) + 1).max().unwrap_or(0);
+    let mut root: Vec<usize> = (0..frames).collect();
+    fn find(root: &mut [usize], mut f: usize) -> usize {
+        while root[f] != f {
+            root[f] = root[root[f]];
+            f = root[f];
+        }
+        f
+    }
+    let mut matched = vec![false; frames];
+    for p in pairs.iter().filter(|p| !p.points.is_empty()) {
+        matched[p.a] = true;
+        matched[p.b] = true;
+        let (a, b) = (find(&mut root, p.a), find(&mut root, p.b));
+        root[a] = b;
+    }
+    let mut roots = (0..frames).filter(|&f| matched[f]).map(|f| find(&mut root, f));
+    roots.next().is_none_or(|first| roots.all(|r| r == first))
+}
+
 /// Adjusts the Pose MLP's poses of `added` to the matches in `pairs` (ray-camera planes, from
 /// [`in_ray_cameras`]), frame `gauge` held, and moves the frames there (pinned frames stay pinned,
-/// at their new pose). None, and nothing moved, when there is nothing to adjust on or the
-/// adjustment leaves the matches more than [`MAX_MEDIAN_PX`] off.
+/// at their new pose). Nothing is moved when there is nothing to adjust on, the matches do not
+/// connect the frames, or the adjustment leaves the matches more than [`MAX_BUNDLE_MEDIAN_PX`]
+/// (the final adjustment's bound) off.
 pub fn adjust_added(
     trainer: &mut Trainer,
     pairs: &[PairRays],
@@ -54,18 +92,21 @@ pub fn adjust_added(
     gauge: usize,
     added: &[usize],
     config: &BundleConfig,
-) -> Option<BundleReport> {
-    let mlp = trainer.pose_mlp()?;
+) -> Result<BundleReport, NotAdjusted> {
+    if !matches_connect(pairs) {
+        return Err(NotAdjusted::Disconnected);
+    }
+    let mlp = trainer.pose_mlp().ok_or(NotAdjusted::Nothing)?;
     let mut poses = vec![None; mlp.frames()];
     for &f in added {
         poses[f] = Some(mlp.pose(f));
     }
-    let gauge = if poses[gauge].is_some() { gauge } else { *added.first()? };
-    let (adjusted, report) = bundle_adjust(&poses, pairs, focal, gauge, config)?;
-    if report.median_px_after > MAX_MEDIAN_PX {
-        return None;
+    let gauge = if poses[gauge].is_some() { gauge } else { *added.first().ok_or(NotAdjusted::Nothing)? };
+    let (adjusted, report) = bundle_adjust(&poses, pairs, focal, gauge, config).ok_or(NotAdjusted::Nothing)?;
+    if report.median_px_after > MAX_BUNDLE_MEDIAN_PX {
+        return Err(NotAdjusted::TooFarOff);
     }
-    let mlp = trainer.pose_mlp_mut()?;
+    let mlp = trainer.pose_mlp_mut().ok_or(NotAdjusted::Nothing)?;
     for &f in added {
         if let Some(pose) = adjusted[f] {
             let pinned = mlp.is_pinned(f);
@@ -75,7 +116,7 @@ pub fn adjust_added(
             }
         }
     }
-    Some(report)
+    Ok(report)
 }
 
 #[cfg(test)]
@@ -95,5 +136,20 @@ mod tests {
         let p = &out[0].points[0];
         assert!((p.norm_a[0] - 0.1).abs() < 1e-6 && (p.norm_a[1] + 0.2).abs() < 1e-6);
         assert!((p.norm_b[0] - 0.0).abs() < 1e-6 && (p.norm_b[1] - 0.3).abs() < 1e-6, "{:?}", p.norm_b);
+    }
+
+    #[test]
+    fn matches_connect_only_when_no_stretch_splits_the_matched_frames() {
+        let m = MatchEnds { dir_a: Vector3::z(), dir_b: Vector3::z(), norm_a: [0.0; 2], norm_b: [0.0; 2] };
+        let pair = |a, b, n| PairRays { a, b, points: vec![m; n], loop_closure: false };
+        // Frames 0 and 5 have no matches at all; 1-2-3 are chained, 2-4 joins 4 in.
+        assert!(matches_connect(&[pair(1, 2, 3), pair(3, 2, 1), pair(2, 4, 2)]));
+        // 1-2 and 3-4 with nothing between them: two groups.
+        assert!(!matches_connect(&[pair(1, 2, 3), pair(3, 4, 3)]));
+        // A pair with no points joins nothing.
+        assert!(!matches_connect(&[pair(1, 2, 3), pair(2, 3, 0), pair(3, 4, 3)]));
+        // A loop closure across the gap joins the groups.
+        assert!(matches_connect(&[pair(1, 2, 3), pair(3, 4, 3), pair(4, 1, 5)]));
+        assert!(matches_connect(&[]));
     }
 }
