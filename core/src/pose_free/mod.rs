@@ -1124,29 +1124,30 @@ const PROGRESSIVE_BUNDLE_MIN_FRAMES: usize = 8;
 #[derive(Debug, Default)]
 struct ProgressiveAdjustments {
     applied: usize,
-    /// Those not applied, by why: nothing to adjust on, the matches not connecting the frames,
-    /// the matches left too far off, a step thrown.
-    not_applied: [usize; 4],
+    /// Those applied to the newest stretch the matches join only (the frames before it unlinked).
+    partial: usize,
+    /// Those not applied, by why: nothing to adjust on, the matches left too far off, a step thrown.
+    not_applied: [usize; 3],
     /// Each applied one's median and largest turn of a frame, degrees.
     moved: Vec<(f64, f64)>,
     seconds: f64,
 }
 
 impl ProgressiveAdjustments {
-    fn record(&mut self, done: Result<&bundle::BundleReport, &progressive_bundle::NotAdjusted>, seconds: f64) {
+    fn record(&mut self, done: Result<&progressive_bundle::Adjusted, &progressive_bundle::NotAdjusted>, seconds: f64) {
         use progressive_bundle::NotAdjusted;
         self.seconds += seconds;
         match done {
-            Ok(r) => {
+            Ok(a) => {
                 self.applied += 1;
-                self.moved.push((r.moved_median_deg, r.moved_max_deg));
+                self.partial += usize::from(a.partial);
+                self.moved.push((a.report.moved_median_deg, a.report.moved_max_deg));
             }
             Err(why) => {
                 let i = match why {
                     NotAdjusted::Nothing => 0,
-                    NotAdjusted::Disconnected => 1,
-                    NotAdjusted::TooFarOff => 2,
-                    NotAdjusted::ThrewStep => 3,
+                    NotAdjusted::TooFarOff => 1,
+                    NotAdjusted::ThrewStep => 2,
                 };
                 self.not_applied[i] += 1;
             }
@@ -1161,10 +1162,10 @@ impl ProgressiveAdjustments {
         medians.sort_by(f64::total_cmp);
         let median = medians.get(medians.len() / 2).copied().unwrap_or(0.0);
         let most = self.moved.iter().map(|m| m.1).fold(0.0, f64::max);
-        let [nothing, disconnected, far, thrown] = self.not_applied;
+        let [nothing, far, thrown] = self.not_applied;
         Some(format!(
-            "progressive training's poses adjusted to the matches {} times ({nothing} more found nothing to adjust on, {disconnected} found frames the matches do not connect, {far} left the matches too far off, {thrown} threw a step), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
-            self.applied, self.seconds
+            "progressive training's poses adjusted to the matches {} times ({} of them on the newest stretch the matches join only; {nothing} more found nothing to adjust on, {far} left the matches too far off, {thrown} threw a step), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
+            self.applied, self.partial, self.seconds
         ))
     }
 }

@@ -46,21 +46,28 @@ pub fn in_ray_cameras(pairs: &[PairRays], views: &[Matrix3<f64>], added: &[bool]
 pub enum NotAdjusted {
     /// No Pose MLP, or no points seen in enough frames to adjust on.
     Nothing,
-    /// The matched frames fall apart into groups with no match between them (a stretch without
-    /// texture): nothing ties the groups' turns to each other but the solve's priors, and it
-    /// turned whole stretches by them (the Blender scan: a frame by 104 degrees, every frame lost).
-    Disconnected,
     /// The adjusted poses leave the matches more than [`MAX_BUNDLE_MEDIAN_PX`] off.
     TooFarOff,
     /// The adjustment threw a step (the caller's guard, as after a group's training): undone.
     ThrewStep,
 }
 
-/// Whether the frames that have matches in `pairs` are all joined through them (one connected
-/// component of the match graph; frames with no match at all are left out: the solve's
-/// acceleration prior carries them between their neighbours).
-pub fn matches_connect(pairs: &[PairRays]) -> bool {
-    let frames = pairs.iter().map(|p| p.a.max(p.b) + 1).max().unwrap_or(0);
+/// What [`adjust_added`] did.
+#[derive(Debug, Clone, Copy)]
+pub struct Adjusted {
+    pub report: BundleReport,
+    /// Only the newest connected stretch was adjusted (see [`newest_stretch`]).
+    pub partial: bool,
+}
+
+/// The frames of `added` (in its order) on the newest stretch the matches join: the connected
+/// component of the match graph holding the latest-added frame that has matches, plus the frames
+/// without any match that lie within its span (the solve's acceleration prior carries those
+/// between their neighbours). Across a stretch with no matches nothing ties the frames on either
+/// side but the solve's priors, which turned whole stretches of the Blender scan by up to 104
+/// degrees; the stretches before it were adjusted while they were the newest and stay as they are.
+pub fn newest_stretch(pairs: &[PairRays], added: &[usize]) -> Vec<usize> {
+    let frames = pairs.iter().map(|p| p.a.max(p.b) + 1).chain(added.iter().map(|f| f + 1)).max().unwrap_or(0);
     let mut root: Vec<usize> = (0..frames).collect();
     fn find(root: &mut [usize], mut f: usize) -> usize {
         while root[f] != f {
@@ -76,15 +83,24 @@ pub fn matches_connect(pairs: &[PairRays]) -> bool {
         let (a, b) = (find(&mut root, p.a), find(&mut root, p.b));
         root[a] = b;
     }
-    let mut roots = (0..frames).filter(|&f| matched[f]).map(|f| find(&mut root, f));
-    roots.next().is_none_or(|first| roots.all(|r| r == first))
+    let Some(&newest) = added.iter().rev().find(|&&f| matched[f]) else { return Vec::new() };
+    let component = find(&mut root, newest);
+    let members: Vec<usize> =
+        added.iter().copied().filter(|&f| matched[f] && find(&mut root, f) == component).collect();
+    let (lo, hi) = members.iter().fold((usize::MAX, 0), |(lo, hi), &f| (lo.min(f), hi.max(f)));
+    added
+        .iter()
+        .copied()
+        .filter(|&f| if matched[f] { find(&mut root, f) == component } else { (lo..=hi).contains(&f) })
+        .collect()
 }
 
-/// Adjusts the Pose MLP's poses of `added` to the matches in `pairs` (ray-camera planes, from
-/// [`in_ray_cameras`]), frame `gauge` held, and moves the frames there (pinned frames stay pinned,
-/// at their new pose). Nothing is moved when there is nothing to adjust on, the matches do not
-/// connect the frames, or the adjustment leaves the matches more than [`MAX_BUNDLE_MEDIAN_PX`]
-/// (the final adjustment's bound) off.
+/// Adjusts the Pose MLP's poses of `added` on the newest stretch the matches join
+/// ([`newest_stretch`]) to the matches in `pairs` (ray-camera planes, from [`in_ray_cameras`]),
+/// frame `gauge` held (the stretch's first frame when `gauge` is not on it), and moves the frames
+/// there (pinned frames stay pinned, at their new pose). Nothing is moved when there is nothing to
+/// adjust on or the adjustment leaves the matches more than [`MAX_BUNDLE_MEDIAN_PX`] (the final
+/// adjustment's bound) off.
 pub fn adjust_added(
     trainer: &mut Trainer,
     pairs: &[PairRays],
@@ -92,16 +108,20 @@ pub fn adjust_added(
     gauge: usize,
     added: &[usize],
     config: &BundleConfig,
-) -> Result<BundleReport, NotAdjusted> {
-    if !matches_connect(pairs) {
-        return Err(NotAdjusted::Disconnected);
-    }
+) -> Result<Adjusted, NotAdjusted> {
+    let stretch = newest_stretch(pairs, added);
+    let partial = stretch.len() < added.len();
+    let added = stretch.as_slice();
     let mlp = trainer.pose_mlp().ok_or(NotAdjusted::Nothing)?;
     let mut poses = vec![None; mlp.frames()];
     for &f in added {
         poses[f] = Some(mlp.pose(f));
     }
-    let gauge = if poses[gauge].is_some() { gauge } else { *added.first().ok_or(NotAdjusted::Nothing)? };
+    let gauge = if poses.get(gauge).is_some_and(Option::is_some) {
+        gauge
+    } else {
+        *added.first().ok_or(NotAdjusted::Nothing)?
+    };
     let (adjusted, report) = bundle_adjust(&poses, pairs, focal, gauge, config).ok_or(NotAdjusted::Nothing)?;
     if report.median_px_after > MAX_BUNDLE_MEDIAN_PX {
         return Err(NotAdjusted::TooFarOff);
@@ -116,7 +136,7 @@ pub fn adjust_added(
             }
         }
     }
-    Ok(report)
+    Ok(Adjusted { report, partial })
 }
 
 #[cfg(test)]
@@ -139,17 +159,21 @@ mod tests {
     }
 
     #[test]
-    fn matches_connect_only_when_no_stretch_splits_the_matched_frames() {
+    fn the_newest_stretch_is_the_newest_frames_component_with_the_unmatched_frames_inside_it() {
         let m = MatchEnds { dir_a: Vector3::z(), dir_b: Vector3::z(), norm_a: [0.0; 2], norm_b: [0.0; 2] };
         let pair = |a, b, n| PairRays { a, b, points: vec![m; n], loop_closure: false };
-        // Frames 0 and 5 have no matches at all; 1-2-3 are chained, 2-4 joins 4 in.
-        assert!(matches_connect(&[pair(1, 2, 3), pair(3, 2, 1), pair(2, 4, 2)]));
-        // 1-2 and 3-4 with nothing between them: two groups.
-        assert!(!matches_connect(&[pair(1, 2, 3), pair(3, 4, 3)]));
-        // A pair with no points joins nothing.
-        assert!(!matches_connect(&[pair(1, 2, 3), pair(2, 3, 0), pair(3, 4, 3)]));
-        // A loop closure across the gap joins the groups.
-        assert!(matches_connect(&[pair(1, 2, 3), pair(3, 4, 3), pair(4, 1, 5)]));
-        assert!(matches_connect(&[]));
+        let added: Vec<usize> = (0..8).collect();
+        // 0 unmatched; 1-2-3 chained; 4 unmatched; 5-7 joined; 6 unmatched inside 5-7.
+        let pairs = [pair(1, 2, 3), pair(3, 2, 1), pair(5, 7, 2), pair(4, 5, 0)];
+        assert_eq!(newest_stretch(&pairs, &added), vec![5, 6, 7]);
+        // Frames 5-7 not added yet: the newest matched frame is 3.
+        assert_eq!(newest_stretch(&pairs, &added[..5]), vec![1, 2, 3]);
+        // A loop closure across the gap joins them: all but frame 0, outside the span.
+        let closed = [pair(1, 2, 3), pair(3, 2, 1), pair(5, 7, 2), pair(7, 1, 4)];
+        assert_eq!(newest_stretch(&closed, &added), vec![1, 2, 3, 4, 5, 6, 7]);
+        // Training order is kept (frames added backwards at the end).
+        let order = [3, 4, 5, 6, 7, 2, 1];
+        assert_eq!(newest_stretch(&closed, &order), vec![3, 4, 5, 6, 7, 2, 1]);
+        assert!(newest_stretch(&[], &added).is_empty());
     }
 }
