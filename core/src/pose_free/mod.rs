@@ -1124,8 +1124,6 @@ const PROGRESSIVE_BUNDLE_MIN_FRAMES: usize = 8;
 #[derive(Debug, Default)]
 struct ProgressiveAdjustments {
     applied: usize,
-    /// Those applied to the newest stretch the matches join only (the frames before it unlinked).
-    partial: usize,
     /// Those not applied, by why: nothing to adjust on, the matches left too far off, a step thrown.
     not_applied: [usize; 3],
     /// Each applied one's median and largest turn of a frame, degrees.
@@ -1134,14 +1132,13 @@ struct ProgressiveAdjustments {
 }
 
 impl ProgressiveAdjustments {
-    fn record(&mut self, done: Result<&progressive_bundle::Adjusted, &progressive_bundle::NotAdjusted>, seconds: f64) {
+    fn record(&mut self, done: Result<&bundle::BundleReport, &progressive_bundle::NotAdjusted>, seconds: f64) {
         use progressive_bundle::NotAdjusted;
         self.seconds += seconds;
         match done {
-            Ok(a) => {
+            Ok(r) => {
                 self.applied += 1;
-                self.partial += usize::from(a.partial);
-                self.moved.push((a.report.moved_median_deg, a.report.moved_max_deg));
+                self.moved.push((r.moved_median_deg, r.moved_max_deg));
             }
             Err(why) => {
                 let i = match why {
@@ -1164,8 +1161,8 @@ impl ProgressiveAdjustments {
         let most = self.moved.iter().map(|m| m.1).fold(0.0, f64::max);
         let [nothing, far, thrown] = self.not_applied;
         Some(format!(
-            "progressive training's poses adjusted to the matches {} times ({} of them on the newest stretch the matches join only; {nothing} more found nothing to adjust on, {far} left the matches too far off, {thrown} threw a step), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
-            self.applied, self.partial, self.seconds
+            "progressive training's poses adjusted to the matches {} times ({nothing} more found nothing to adjust on, {far} left the matches too far off, {thrown} threw a step), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
+            self.applied, self.seconds
         ))
     }
 }

@@ -52,55 +52,13 @@ pub enum NotAdjusted {
     ThrewStep,
 }
 
-/// What [`adjust_added`] did.
-#[derive(Debug, Clone, Copy)]
-pub struct Adjusted {
-    pub report: BundleReport,
-    /// Only the newest connected stretch was adjusted (see [`newest_stretch`]).
-    pub partial: bool,
-}
-
-/// The frames of `added` (in its order) on the newest stretch the matches join: the connected
-/// component of the match graph holding the latest-added frame that has matches, plus the frames
-/// without any match that lie within its span (the solve's acceleration prior carries those
-/// between their neighbours). Across a stretch with no matches nothing ties the frames on either
-/// side but the solve's priors, which turned whole stretches of the Blender scan by up to 104
-/// degrees; the stretches before it were adjusted while they were the newest and stay as they are.
-pub fn newest_stretch(pairs: &[PairRays], added: &[usize]) -> Vec<usize> {
-    let frames = pairs.iter().map(|p| p.a.max(p.b) + 1).chain(added.iter().map(|f| f + 1)).max().unwrap_or(0);
-    let mut root: Vec<usize> = (0..frames).collect();
-    fn find(root: &mut [usize], mut f: usize) -> usize {
-        while root[f] != f {
-            root[f] = root[root[f]];
-            f = root[f];
-        }
-        f
-    }
-    let mut matched = vec![false; frames];
-    for p in pairs.iter().filter(|p| !p.points.is_empty()) {
-        matched[p.a] = true;
-        matched[p.b] = true;
-        let (a, b) = (find(&mut root, p.a), find(&mut root, p.b));
-        root[a] = b;
-    }
-    let Some(&newest) = added.iter().rev().find(|&&f| matched[f]) else { return Vec::new() };
-    let component = find(&mut root, newest);
-    let members: Vec<usize> =
-        added.iter().copied().filter(|&f| matched[f] && find(&mut root, f) == component).collect();
-    let (lo, hi) = members.iter().fold((usize::MAX, 0), |(lo, hi), &f| (lo.min(f), hi.max(f)));
-    added
-        .iter()
-        .copied()
-        .filter(|&f| if matched[f] { find(&mut root, f) == component } else { (lo..=hi).contains(&f) })
-        .collect()
-}
-
-/// Adjusts the Pose MLP's poses of `added` on the newest stretch the matches join
-/// ([`newest_stretch`]) to the matches in `pairs` (ray-camera planes, from [`in_ray_cameras`]),
-/// frame `gauge` held (the stretch's first frame when `gauge` is not on it), and moves the frames
-/// there (pinned frames stay pinned, at their new pose). Nothing is moved when there is nothing to
-/// adjust on or the adjustment leaves the matches more than [`MAX_BUNDLE_MEDIAN_PX`] (the final
-/// adjustment's bound) off.
+/// Adjusts the Pose MLP's poses of `added` to the matches in `pairs` (ray-camera planes, from
+/// [`in_ray_cameras`]), frame `gauge` held, and moves the frames there (pinned frames stay pinned,
+/// at their new pose). Nothing is moved when there is nothing to adjust on or the adjustment leaves
+/// the matches more than [`MAX_BUNDLE_MEDIAN_PX`] (the final adjustment's bound) off. Every added
+/// frame is adjusted, across stretches the matches do not join too: adjusting only the newest
+/// stretch (the match graph's component holding the newest matched frame) ended worse on the
+/// scans where the matches split the frames (the seed-3 mustard: AUC_ATE 2.27 -> 0.19).
 pub fn adjust_added(
     trainer: &mut Trainer,
     pairs: &[PairRays],
@@ -108,10 +66,7 @@ pub fn adjust_added(
     gauge: usize,
     added: &[usize],
     config: &BundleConfig,
-) -> Result<Adjusted, NotAdjusted> {
-    let stretch = newest_stretch(pairs, added);
-    let partial = stretch.len() < added.len();
-    let added = stretch.as_slice();
+) -> Result<BundleReport, NotAdjusted> {
     let mlp = trainer.pose_mlp().ok_or(NotAdjusted::Nothing)?;
     let mut poses = vec![None; mlp.frames()];
     for &f in added {
@@ -136,7 +91,7 @@ pub fn adjust_added(
             }
         }
     }
-    Ok(Adjusted { report, partial })
+    Ok(report)
 }
 
 #[cfg(test)]
@@ -156,24 +111,5 @@ mod tests {
         let p = &out[0].points[0];
         assert!((p.norm_a[0] - 0.1).abs() < 1e-6 && (p.norm_a[1] + 0.2).abs() < 1e-6);
         assert!((p.norm_b[0] - 0.0).abs() < 1e-6 && (p.norm_b[1] - 0.3).abs() < 1e-6, "{:?}", p.norm_b);
-    }
-
-    #[test]
-    fn the_newest_stretch_is_the_newest_frames_component_with_the_unmatched_frames_inside_it() {
-        let m = MatchEnds { dir_a: Vector3::z(), dir_b: Vector3::z(), norm_a: [0.0; 2], norm_b: [0.0; 2] };
-        let pair = |a, b, n| PairRays { a, b, points: vec![m; n], loop_closure: false };
-        let added: Vec<usize> = (0..8).collect();
-        // 0 unmatched; 1-2-3 chained; 4 unmatched; 5-7 joined; 6 unmatched inside 5-7.
-        let pairs = [pair(1, 2, 3), pair(3, 2, 1), pair(5, 7, 2), pair(4, 5, 0)];
-        assert_eq!(newest_stretch(&pairs, &added), vec![5, 6, 7]);
-        // Frames 5-7 not added yet: the newest matched frame is 3.
-        assert_eq!(newest_stretch(&pairs, &added[..5]), vec![1, 2, 3]);
-        // A loop closure across the gap joins them: all but frame 0, outside the span.
-        let closed = [pair(1, 2, 3), pair(3, 2, 1), pair(5, 7, 2), pair(7, 1, 4)];
-        assert_eq!(newest_stretch(&closed, &added), vec![1, 2, 3, 4, 5, 6, 7]);
-        // Training order is kept (frames added backwards at the end).
-        let order = [3, 4, 5, 6, 7, 2, 1];
-        assert_eq!(newest_stretch(&closed, &order), vec![3, 4, 5, 6, 7, 2, 1]);
-        assert!(newest_stretch(&[], &added).is_empty());
     }
 }
