@@ -68,9 +68,9 @@ pub struct PoseFreeConfig {
     /// adjusted to their matches (`progressive_bundle`: the bundle adjustment of step 7, in the ray
     /// cameras, with `bundle`'s settings), the shape re-fitted to them with the poses held
     /// (`consolidate_steps`), and training goes on from there. It kept the two fast-turning boxes
-    /// the default loses, and left the steady gelatin box as it was; off by default until it has run
-    /// on every scan of the README's table (README, "the bundle adjustment during progressive
-    /// training").
+    /// the default loses and left most steady scans as they were, but lost the seed-4 gelatin box
+    /// the default keeps (its distances drift), so it is off by default (README, "the bundle
+    /// adjustment during progressive training").
     #[serde(default)]
     pub progressive_bundle_every: usize,
     pub consolidate_steps: usize,
