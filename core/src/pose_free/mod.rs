@@ -1124,8 +1124,9 @@ const PROGRESSIVE_BUNDLE_MIN_FRAMES: usize = 8;
 #[derive(Debug, Default)]
 struct ProgressiveAdjustments {
     applied: usize,
-    /// Those not applied, by why: nothing to adjust on, the matches left too far off, a step thrown.
-    not_applied: [usize; 3],
+    /// Those not applied, by why: nothing to adjust on, the matches left too far off, a step thrown,
+    /// the solve diverged.
+    not_applied: [usize; 4],
     /// Each applied one's median and largest turn of a frame, degrees.
     moved: Vec<(f64, f64)>,
     seconds: f64,
@@ -1145,6 +1146,7 @@ impl ProgressiveAdjustments {
                     NotAdjusted::Nothing => 0,
                     NotAdjusted::TooFarOff => 1,
                     NotAdjusted::ThrewStep => 2,
+                    NotAdjusted::Diverged => 3,
                 };
                 self.not_applied[i] += 1;
             }
@@ -1159,9 +1161,9 @@ impl ProgressiveAdjustments {
         medians.sort_by(f64::total_cmp);
         let median = medians.get(medians.len() / 2).copied().unwrap_or(0.0);
         let most = self.moved.iter().map(|m| m.1).fold(0.0, f64::max);
-        let [nothing, far, thrown] = self.not_applied;
+        let [nothing, far, thrown, diverged] = self.not_applied;
         Some(format!(
-            "progressive training's poses adjusted to the matches {} times ({nothing} more found nothing to adjust on, {far} left the matches too far off, {thrown} threw a step), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
+            "progressive training's poses adjusted to the matches {} times ({nothing} more found nothing to adjust on, {far} left the matches too far off, {thrown} threw a step, {diverged} diverged), in {:.1} s: the frames turned by {median:.1} degrees in the median adjustment's median, {most:.1} at most",
             self.applied, self.seconds
         ))
     }

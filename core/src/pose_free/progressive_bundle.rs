@@ -11,7 +11,7 @@
 use super::MAX_BUNDLE_MEDIAN_PX;
 use super::bundle::{BundleConfig, BundleReport, bundle_adjust};
 use crate::train::trainer::{MatchEnds, PairRays, Trainer};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Vector3};
 
 /// The matches between frames both in `added`, their ends on the normalised image planes of the
 /// two frames' ray cameras (`views`: raw direction -> ray direction), where the Pose MLP's poses
@@ -48,14 +48,17 @@ pub enum NotAdjusted {
     Nothing,
     /// The adjusted poses leave the matches more than [`MAX_BUNDLE_MEDIAN_PX`] off.
     TooFarOff,
+    /// The solve diverged: a pose not finite, or the object behind its camera.
+    Diverged,
     /// The adjustment threw a step (the caller's guard, as after a group's training): undone.
     ThrewStep,
 }
 
 /// Adjusts the Pose MLP's poses of `added` to the matches in `pairs` (ray-camera planes, from
 /// [`in_ray_cameras`]), frame `gauge` held, and moves the frames there (pinned frames stay pinned,
-/// at their new pose). Nothing is moved when there is nothing to adjust on or the adjustment leaves
-/// the matches more than [`MAX_BUNDLE_MEDIAN_PX`] (the final adjustment's bound) off. Every added
+/// at their new pose). Nothing is moved when there is nothing to adjust on, the solve diverged, or
+/// the adjustment leaves the matches more than [`MAX_BUNDLE_MEDIAN_PX`] (the final adjustment's
+/// bound) off. Every added
 /// frame is adjusted, across stretches the matches do not join too: adjusting only the newest
 /// stretch (the match graph's component holding the newest matched frame) ended worse on the
 /// scans where the matches split the frames (the seed-3 mustard: AUC_ATE 2.27 -> 0.19).
@@ -78,6 +81,9 @@ pub fn adjust_added(
         *added.first().ok_or(NotAdjusted::Nothing)?
     };
     let (adjusted, report) = bundle_adjust(&poses, pairs, focal, gauge, config).ok_or(NotAdjusted::Nothing)?;
+    if !report.median_px_after.is_finite() || added.iter().any(|&f| adjusted[f].as_ref().is_some_and(|p| !sound(p))) {
+        return Err(NotAdjusted::Diverged);
+    }
     if report.median_px_after > MAX_BUNDLE_MEDIAN_PX {
         return Err(NotAdjusted::TooFarOff);
     }
@@ -92,6 +98,12 @@ pub fn adjust_added(
         }
     }
     Ok(report)
+}
+
+/// Whether a pose can go to the Pose MLP: finite, the object in front of its camera. A NaN would
+/// reach the frame's anchor (its log-distance) and train on from there.
+fn sound(pose: &Isometry3<f64>) -> bool {
+    pose.translation.vector.iter().chain(pose.rotation.coords.iter()).all(|v| v.is_finite()) && pose.translation.z > 0.0
 }
 
 #[cfg(test)]
@@ -111,5 +123,18 @@ mod tests {
         let p = &out[0].points[0];
         assert!((p.norm_a[0] - 0.1).abs() < 1e-6 && (p.norm_a[1] + 0.2).abs() < 1e-6);
         assert!((p.norm_b[0] - 0.0).abs() < 1e-6 && (p.norm_b[1] - 0.3).abs() < 1e-6, "{:?}", p.norm_b);
+    }
+
+    #[test]
+    fn only_finite_poses_in_front_of_the_camera_are_sound() {
+        let at = |x: f64, y: f64, z: f64| Isometry3::translation(x, y, z);
+        assert!(sound(&at(0.1, -0.2, 2.0)));
+        assert!(!sound(&at(0.0, 0.0, -2.0)), "behind the camera");
+        assert!(!sound(&at(0.0, 0.0, 0.0)), "at the camera");
+        assert!(!sound(&at(f64::NAN, 0.0, 2.0)));
+        assert!(!sound(&at(0.0, 0.0, f64::INFINITY)));
+        let mut turned = at(0.0, 0.0, 2.0);
+        turned.rotation = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
+        assert!(!sound(&turned));
     }
 }
