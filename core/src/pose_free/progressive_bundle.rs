@@ -58,10 +58,10 @@ pub enum NotAdjusted {
 /// [`in_ray_cameras`]), frame `gauge` held, and moves the frames there (pinned frames stay pinned,
 /// at their new pose). Nothing is moved when there is nothing to adjust on, the solve diverged, or
 /// the adjustment leaves the matches more than [`MAX_BUNDLE_MEDIAN_PX`] (the final adjustment's
-/// bound) off. Every added
-/// frame is adjusted, across stretches the matches do not join too: adjusting only the newest
-/// stretch (the match graph's component holding the newest matched frame) ended worse on the
-/// scans where the matches split the frames (the seed-3 mustard: AUC_ATE 2.27 -> 0.19).
+/// bound) off. Every added frame is adjusted, across stretches the matches do not join too:
+/// adjusting only the newest stretch (the match graph's component holding the newest matched
+/// frame) ended worse on the scans where the matches split the frames (the seed-3 mustard:
+/// AUC_ATE 2.27 -> 0.19).
 pub fn adjust_added(
     trainer: &mut Trainer,
     pairs: &[PairRays],
