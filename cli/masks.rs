@@ -30,6 +30,11 @@ pub struct Args {
     /// An ONNX mask-propagation plugin (its manifest) instead of the built-in tracker.
     #[arg(long)]
     tracker: Option<PathBuf>,
+    /// Built-in segmenter: on a frame with no mask yet, cut again with the motion to the next frame
+    /// (takes in faces of the object the colours gave to the scene, and sometimes the hand: README,
+    /// "Masks"). Off by default: better first cuts, but fewer tracked scans passed with it.
+    #[arg(long, conflicts_with = "segmenter")]
+    keyframe_motion: bool,
 }
 
 fn parse_click(s: &str) -> Result<Click> {
@@ -59,7 +64,7 @@ pub fn run(args: &Args) -> Result<ExitCode> {
     let cancel = Arc::new(AtomicBool::new(false));
     let flag = cancel.clone();
     let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::Relaxed));
-    let segmenter = crate::plugins::segmenter(args.segmenter.as_deref())?;
+    let segmenter = crate::plugins::segmenter(args.segmenter.as_deref(), args.keyframe_motion)?;
     let tracker = crate::plugins::tracker(args.tracker.as_deref())?;
     let summary = masks_from_clicks(
         &scan,

@@ -2,14 +2,18 @@
 //! built-in method when the flag is absent.
 
 use anyhow::Result;
-use fmov_core::masks::segment::{GraphCutSegmenter, Segmenter};
+use fmov_core::masks::segment::{GraphCutConfig, GraphCutSegmenter, Segmenter};
 use fmov_core::masks::track::{BuiltinTracker, MaskTracker};
 use fmov_core::matching::Matcher;
 use fmov_core::matching::builtin::BuiltinMatcher;
 use std::path::Path;
 
-pub fn segmenter(manifest: Option<&Path>) -> Result<Box<dyn Segmenter>> {
-    let Some(path) = manifest else { return Ok(Box::new(GraphCutSegmenter::default())) };
+/// `keyframe_motion` is the built-in segmenter's `--keyframe-motion`.
+pub fn segmenter(manifest: Option<&Path>, keyframe_motion: bool) -> Result<Box<dyn Segmenter>> {
+    let Some(path) = manifest else {
+        let config = GraphCutConfig { keyframe_motion, ..GraphCutConfig::default() };
+        return Ok(Box::new(GraphCutSegmenter::new(config)));
+    };
     #[cfg(feature = "onnx")]
     return Ok(Box::new(fmov_plugins::OnnxSegmenter::load(path)?));
     #[cfg(not(feature = "onnx"))]

@@ -5,12 +5,14 @@
 mod common;
 
 use common::{copy_tree, first_frames, synthetic_scan};
+use fmov_core::masks::keyframe::segment_keyframe;
 use fmov_core::masks::propagate::{Keyframes, masks_from_clicks};
-use fmov_core::masks::segment::GraphCutSegmenter;
+use fmov_core::masks::segment::{GraphCutConfig, GraphCutSegmenter};
 use fmov_core::masks::track::BuiltinTracker;
 use fmov_core::masks::{Click, Mask};
 use fmov_core::scan::Scan;
 use fmov_core::synth::SynthOptions;
+use image::RgbImage;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
@@ -37,12 +39,26 @@ fn centre_click(mask: &Mask) -> Click {
 /// mistake of the mask they give (a negative click on a wrongly included part; with `positive_fixes`,
 /// a positive click on a missed part when that is the larger mistake).
 fn user_clicks(scan: &Scan, frame: usize, truth: &Mask, positive_fixes: bool) -> Vec<Click> {
-    use fmov_core::masks::segment::Segmenter;
     let image = scan.load_frame(frame).expect("frame");
-    let seg = GraphCutSegmenter::default();
+    // `fmov masks` cuts a frame with no mask yet with the motion to the next one as well.
+    let fresh = scan.load_mask(frame).expect("mask").is_none();
+    let neighbour = (fresh && frame + 1 < scan.len()).then(|| scan.load_frame(frame + 1).expect("frame"));
+    user_clicks_on(&image, neighbour.as_ref(), truth, positive_fixes)
+}
+
+/// The built-in segmenter; `FMOV_KEYFRAME_MOTION=1` turns on its keyframe motion (`fmov masks
+/// --keyframe-motion`) in the measuring tables.
+fn segmenter() -> GraphCutSegmenter {
+    let keyframe_motion = std::env::var_os("FMOV_KEYFRAME_MOTION").is_some();
+    GraphCutSegmenter::new(GraphCutConfig { keyframe_motion, ..GraphCutConfig::default() })
+}
+
+/// [`user_clicks`] on an image (and the frame after it, when it has no mask yet).
+fn user_clicks_on(image: &RgbImage, neighbour: Option<&RgbImage>, truth: &Mask, positive_fixes: bool) -> Vec<Click> {
+    let seg = segmenter();
     let mut clicks = vec![centre_click(truth)];
     for _ in 0..2 {
-        let mask = seg.segment(&image, &clicks, None).expect("segment");
+        let mask = segment_keyframe(&seg, image, &clicks, None, neighbour).expect("segment");
         if mask.iou(truth) >= 0.95 {
             break;
         }
@@ -75,7 +91,7 @@ fn run(scan: &Scan, frame: usize, clicks: &[Click]) {
         scan,
         frame,
         clicks,
-        &GraphCutSegmenter::default(),
+        &segmenter(),
         &BuiltinTracker::default(),
         &mut |_, _| {},
         &AtomicBool::new(false),
@@ -206,7 +222,7 @@ fn shared_scans_iou_table() {
             &scan,
             0,
             &clicks,
-            &GraphCutSegmenter::default(),
+            &segmenter(),
             &BuiltinTracker::default(),
             &mut |_, _| {},
             &AtomicBool::new(false),
@@ -241,7 +257,6 @@ fn shared_scans_iou_table() {
 #[test]
 #[ignore = "a minute or two; measures the first cut on many synthetic scans"]
 fn first_cut_iou_table() {
-    use fmov_core::masks::segment::Segmenter;
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
     let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| YCB_OBJECTS.into());
     let seeds: Vec<u64> = std::env::var("FMOV_FIRST_CUT_SEEDS")
@@ -252,16 +267,15 @@ fn first_cut_iou_table() {
     for name in objects.split(',') {
         let mesh = fmov_core::mesh::TriMesh::load(&shared.join("ycb").join(name).join("mesh.obj")).expect("mesh");
         for &seed in &seeds {
-            let dir = tempfile::tempdir().expect("tempdir");
-            // One frame: the first of a 100-frame scan of the same seed, had its motion no part in it.
+            // Frames 0 and 1 of a 100-frame scan of the seed (the second for the motion).
             let options =
-                SynthOptions { frames: 1, seed, occluder: true, moving_camera: true, ..SynthOptions::default() };
-            fmov_core::synth::synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
-            let scan = Scan::open(dir.path()).expect("scan");
-            let truth = Mask::from_grey(&scan.load_mask(0).expect("mask").expect("ground-truth mask"));
-            let clicks = user_clicks(&scan, 0, &truth, false);
-            let image = scan.load_frame(0).expect("frame");
-            let mask = GraphCutSegmenter::default().segment(&image, &clicks, None).expect("segment");
+                SynthOptions { frames: 100, seed, occluder: true, moving_camera: true, ..SynthOptions::default() };
+            let mut frames = fmov_core::synth::render_frames(&mesh, &options, &[0, 1]).expect("synth").into_iter();
+            let (image, truth) = frames.next().expect("frame 0");
+            let truth = Mask::from_grey(&truth);
+            let neighbour = frames.next().map(|(f, _)| f);
+            let clicks = user_clicks_on(&image, neighbour.as_ref(), &truth, false);
+            let mask = segment_keyframe(&segmenter(), &image, &clicks, None, neighbour.as_ref()).expect("segment");
             let iou = mask.iou(&truth);
             println!("first cut {name} seed {seed}: IoU {iou:.3}, clicks {clicks:?}");
             if let Some(keep) =

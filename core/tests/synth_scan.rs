@@ -38,6 +38,21 @@ fn same_seed_same_scan_other_seed_other_scan() {
 }
 
 #[test]
+fn frames_rendered_in_memory_are_the_scans_frames() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (mesh, options) = (soup_can(), small(4));
+    synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
+    let scan = Scan::open(dir.path()).expect("open");
+    let rendered = fmov_core::synth::render_frames(&mesh, &options, &[0, 7, 40]).expect("render");
+    // Frame 40 is past the scan's end: left out.
+    assert_eq!(rendered.len(), 2);
+    for ((image, mask), i) in rendered.iter().zip([0, 7]) {
+        assert!(*image == scan.load_frame(i).expect("frame"), "frame {i} differs");
+        assert!(*mask == scan.load_mask(i).expect("mask").expect("present"), "mask {i} differs");
+    }
+}
+
+#[test]
 fn scan_is_valid_and_turns_a_full_turn() {
     let dir = tempfile::tempdir().expect("tempdir");
     let options = SynthOptions { frames: 40, ..small(3) };

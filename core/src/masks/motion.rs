@@ -145,6 +145,23 @@ pub fn motions(from: &RgbImage, mask: &Mask, to: &RgbImage) -> Result<Motions, M
     if object.len() < 6 {
         return Ok(still(inner, outer));
     }
+    let points: Vec<[f32; 2]> = object.iter().chain(&background).copied().collect();
+    let next = track_points(from, to, &points)?;
+    let tracked = |range: std::ops::Range<usize>| -> Vec<([f32; 2], [f32; 2])> {
+        range.filter_map(|i| next[i].map(|q| (points[i], q))).collect()
+    };
+    Ok(Motions {
+        object: trimmed_fit(tracked(0..object.len())).unwrap_or(Similarity::IDENTITY),
+        background: consensus_fit(&tracked(object.len()..points.len())),
+        inside: inner,
+        outside: outer,
+    })
+}
+
+/// Where each of `points` of `from` is in `to`: pyramidal LK (one set of pyramids), kept only where
+/// tracking the result back lands within a pixel of the start. Each half of the points runs on its
+/// own thread (LK's cost is per point).
+pub fn track_points(from: &RgbImage, to: &RgbImage, points: &[[f32; 2]]) -> Result<Vec<Option<[f32; 2]>>, MaskError> {
     let params = PyrLKParams::default();
     let pad = lk_pad(params.max_level);
     let (a, b) = (grey(from, pad)?, grey(to, pad)?);
@@ -152,11 +169,12 @@ pub fn motions(from: &RgbImage, mask: &Mask, to: &RgbImage) -> Result<Motions, M
     // The backward check reuses the forward pass's pyramids; only its gradients are new.
     let forward = build_lk_precomputed(&a, &b, params.max_level).map_err(err)?;
     let backward = reversed(&forward).map_err(|e| MaskError::Frame { frame: 0, reason: e.to_string() })?;
-    let points: Vec<[f32; 2]> = object.iter().chain(&background).copied().collect();
     let pad = pad as f32;
     let padded: Vec<[f32; 2]> = points.iter().map(|p| [p[0] + pad, p[1] + pad]).collect();
-    // Forward and back, each half of the points on its own thread (LK's cost is per point).
     let there_and_back = |points: &[[f32; 2]]| -> Result<Vec<Option<[f32; 2]>>, MaskError> {
+        if points.is_empty() {
+            return Ok(Vec::new());
+        }
         let ahead = calc_optical_flow_pyr_lk_with_precomputed(&forward, points, None, &params).map_err(err)?;
         let back = calc_optical_flow_pyr_lk_with_precomputed(&backward, &ahead.next_pts, None, &params).map_err(err)?;
         Ok((0..points.len())
@@ -170,16 +188,7 @@ pub fn motions(from: &RgbImage, mask: &Mask, to: &RgbImage) -> Result<Motions, M
     };
     let (first, second) = padded.split_at(padded.len() / 2);
     let (first, second) = rayon::join(|| there_and_back(first), || there_and_back(second));
-    let next: Vec<Option<[f32; 2]>> = first?.into_iter().chain(second?).collect();
-    let tracked = |range: std::ops::Range<usize>| -> Vec<([f32; 2], [f32; 2])> {
-        range.filter_map(|i| next[i].map(|q| (points[i], q))).collect()
-    };
-    Ok(Motions {
-        object: trimmed_fit(tracked(0..object.len())).unwrap_or(Similarity::IDENTITY),
-        background: consensus_fit(&tracked(object.len()..points.len())),
-        inside: inner,
-        outside: outer,
-    })
+    Ok(first?.into_iter().chain(second?).collect())
 }
 
 impl Motions {

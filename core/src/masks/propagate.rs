@@ -153,7 +153,15 @@ pub fn masks_from_clicks(
     // A correction starts from the frame's current mask; the first click from nothing.
     let image = scan.load_frame(frame)?;
     let previous = scan.load_mask(frame)?.map(|m| Mask::from_grey(&m)).filter(|m| m.area() > 0);
-    let mask = segmenter.segment(&image, clicks, previous.as_ref()).map_err(err(frame))?;
+    // A fresh frame's cut also weighs the motion to the next frame (or the one before the last).
+    let neighbour = match previous {
+        None if n > 1 && segmenter.weighs_evidence() => {
+            Some(scan.load_frame(if frame + 1 < n { frame + 1 } else { frame - 1 })?)
+        }
+        _ => None,
+    };
+    let mask = super::keyframe::segment_keyframe(segmenter, &image, clicks, previous.as_ref(), neighbour.as_ref())
+        .map_err(err(frame))?;
     write_mask(scan, frame, &mask)?;
     keyframes.keyframes.retain(|k| k.frame != frame);
     keyframes.keyframes.push(Keyframe { frame, clicks: clicks.to_vec() });

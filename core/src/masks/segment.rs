@@ -23,6 +23,24 @@ pub trait Segmenter: Send + Sync {
     /// `prior`, when given, is where the object probably is (a tracker's prediction, or the frame's
     /// mask before a correction); `clicks` then correct it.
     fn segment(&self, image: &RgbImage, clicks: &[Click], prior: Option<&Mask>) -> Result<Mask, MaskError>;
+
+    /// Whether [`Segmenter::segment_with_evidence`] weighs its evidence (a learned model that does
+    /// not, as a SAM plugin, is not asked twice).
+    fn weighs_evidence(&self) -> bool {
+        false
+    }
+
+    /// As [`Segmenter::segment`], with what something other than colour says about each pixel (on a
+    /// fresh keyframe: the motion to its neighbouring frame, `keyframe::flow_evidence`).
+    fn segment_with_evidence(
+        &self,
+        image: &RgbImage,
+        clicks: &[Click],
+        prior: Option<&Mask>,
+        _evidence: &dyn Evidence,
+    ) -> Result<Mask, MaskError> {
+        self.segment(image, clicks, prior)
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -52,6 +70,13 @@ pub struct GraphCutConfig {
     /// motions': a side of the object turning into view, whose colours the background model may
     /// know from elsewhere in the scene, newly covers the background).
     pub evidence_weight: f32,
+    /// Cut a fresh keyframe again with the motion to the next frame (`keyframe::segment_keyframe`;
+    /// `fmov masks --keyframe-motion`). Off by default: better first cuts, worse tracked scans
+    /// (README, "Masks").
+    pub keyframe_motion: bool,
+    /// The weight of that motion's evidence, which must outweigh colour models learned from one
+    /// click's disk (3, 6 and 12 measured: 6 best).
+    pub keyframe_evidence_weight: f32,
 }
 
 impl Default for GraphCutConfig {
@@ -66,6 +91,8 @@ impl Default for GraphCutConfig {
             negative_patch_colour: 30.0,
             unknown_colour_floor: -3.0,
             evidence_weight: 3.0,
+            keyframe_motion: false,
+            keyframe_evidence_weight: 6.0,
         }
     }
 }
@@ -96,7 +123,7 @@ impl GraphCutSegmenter {
         models: (&Gmm, &Gmm),
         evidence: Option<&dyn Evidence>,
     ) -> Result<Mask, MaskError> {
-        self.segment_inner(image, &[], Some(prior), Some(Models { fg: models.0, bg: models.1, evidence }))
+        self.segment_inner(image, &[], Some(prior), Some(Models { fg: models.0, bg: models.1, evidence }), None)
     }
 }
 
@@ -107,11 +134,25 @@ fn near_any(x: usize, y: usize, points: &[(f32, f32)], r: f32) -> bool {
 
 impl Segmenter for GraphCutSegmenter {
     fn name(&self) -> String {
-        "builtin graph cut".into()
+        if self.config.keyframe_motion { "builtin graph cut + keyframe motion" } else { "builtin graph cut" }.into()
     }
 
     fn segment(&self, image: &RgbImage, clicks: &[Click], prior: Option<&Mask>) -> Result<Mask, MaskError> {
-        self.segment_inner(image, clicks, prior, None)
+        self.segment_inner(image, clicks, prior, None, None)
+    }
+
+    fn weighs_evidence(&self) -> bool {
+        self.config.keyframe_motion
+    }
+
+    fn segment_with_evidence(
+        &self,
+        image: &RgbImage,
+        clicks: &[Click],
+        prior: Option<&Mask>,
+        evidence: &dyn Evidence,
+    ) -> Result<Mask, MaskError> {
+        self.segment_inner(image, clicks, prior, None, Some(evidence))
     }
 }
 
@@ -130,6 +171,7 @@ impl GraphCutSegmenter {
         clicks: &[Click],
         prior: Option<&Mask>,
         models: Option<Models>,
+        evidence: Option<&dyn Evidence>,
     ) -> Result<Mask, MaskError> {
         let (w, h) = (image.width() as usize, image.height() as usize);
         if let Some(p) = prior
@@ -172,7 +214,7 @@ impl GraphCutSegmenter {
                     }
                 }
                 let label = p.data.clone();
-                self.rounds(&rgb, w, h, fixed, label, models, true, &pos, &neg)
+                self.rounds(&rgb, w, h, fixed, label, models, None, true, &pos, &neg)
             }
             // Clicks, on a fresh frame or as a correction of its mask: the whole image is decided
             // again, starting from the mask (if any) and disks around the positive clicks.
@@ -195,7 +237,7 @@ impl GraphCutSegmenter {
                     let label = (0..w * h)
                         .map(|i| near_any(i % w, i / w, &pos, seed) || kept.as_ref().is_some_and(|k| k[i]))
                         .collect();
-                    self.rounds(&rgb, w, h, fixed.clone(), label, None, pos.is_empty(), &pos, &neg)
+                    self.rounds(&rgb, w, h, fixed.clone(), label, None, evidence, pos.is_empty(), &pos, &neg)
                 };
                 // A thin object (a banana, a pen) fills little of the first model's disk, whose colours
                 // are then mostly the background's: the cut takes in the scene around it. Such a mask is
@@ -224,6 +266,7 @@ impl GraphCutSegmenter {
         mut fixed: Vec<Fixed>,
         mut label: Vec<bool>,
         models: Option<Models>,
+        evidence: Option<&dyn Evidence>,
         keep_initial: bool,
         pos: &[(f32, f32)],
         neg: &[(f32, f32)],
@@ -271,7 +314,12 @@ impl GraphCutSegmenter {
             for round in 0..cfg.rounds.max(1) {
                 let fitted = fit_models_marked(rgb, &label, &marked, cfg.components, round as u64);
                 let Some((fg_model, bg_model)) = fitted else { break };
-                let unary = Unary { fg: &fg_model, bg: &bg_model, fg_floor: f64::NEG_INFINITY, evidence: None };
+                let unary = Unary {
+                    fg: &fg_model,
+                    bg: &bg_model,
+                    fg_floor: f64::NEG_INFINITY,
+                    evidence: evidence.map(|e| (e, cfg.keyframe_evidence_weight)),
+                };
                 label = cut(rgb, w, roi, &fixed, &label, &unary, cfg.smoothness, beta);
             }
         }

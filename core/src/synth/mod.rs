@@ -128,6 +128,17 @@ pub fn synthesize(
     Ok(SynthSummary { frames: options.frames, object_to_camera: scene.object_to_camera, mask_areas: areas })
 }
 
+/// Frames `indices` of the scan [`synthesize`] would write with `options` (image and mask of the
+/// visible object each), rendered in memory: a few frames of a long scan without the rest.
+pub fn render_frames(
+    mesh: &TriMesh,
+    options: &SynthOptions,
+    indices: &[usize],
+) -> Result<Vec<(RgbImage, GrayImage)>, SynthError> {
+    let scene = Scene::new(mesh, options)?;
+    Ok(indices.par_iter().filter(|&&i| i < options.frames).map(|&i| scene.render(i)).collect())
+}
+
 /// Everything fixed over a sequence: geometry, motion, hands and background.
 struct Scene<'a> {
     mesh: &'a TriMesh,
