@@ -74,11 +74,15 @@ fn follows(object: &Similarity, scene: &Similarity, p: [f32; 2], q: [f32; 2]) ->
 /// motion cannot be told (too few of its points track).
 pub fn flow_evidence(image: &RgbImage, cut: &Mask, neighbour: &RgbImage) -> Result<Option<FlowEvidence>, MaskError> {
     let (w, h) = (cut.width, cut.height);
-    if image.dimensions() != neighbour.dimensions() || (image.width() as usize, image.height() as usize) != (w, h) {
+    if (image.width() as usize, image.height() as usize) != (w, h) {
         return Err(MaskError::SizeMismatch {
-            expected: (w, h),
-            found: (neighbour.width() as usize, neighbour.height() as usize),
+            expected: (image.width() as usize, image.height() as usize),
+            found: (w, h),
         });
+    }
+    // A neighbour of another size says nothing here; tracking reports the frame when it gets there.
+    if neighbour.dimensions() != image.dimensions() {
+        return Ok(None);
     }
     let Some((x0, y0, x1, y1)) = cut.bounding_box() else { return Ok(None) };
     let m = motions(image, cut, neighbour)?;
