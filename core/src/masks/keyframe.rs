@@ -5,8 +5,9 @@
 //! grid of points around the object is tracked there, each says which of the two motions it
 //! follows, and the frame is cut again with that evidence beside the colours.
 //!
-//! A hand holding the object moves with it as well, and may come in with the missed faces: a
-//! negative click on it takes it out again (and the protocol of issue 4 allows two of them).
+//! A hand holding the object moves with it as well, and may come in with the missed faces; negative
+//! clicks take out only part of it. That, and tracked scans that came out no better (the tracker
+//! takes its colours from the keyframe's mask), is why this is off by default (README, "Masks").
 
 use super::motion::{Similarity, motions, track_points};
 use super::segment::{Evidence, Segmenter};
@@ -70,8 +71,9 @@ fn follows(object: &Similarity, scene: &Similarity, p: [f32; 2], q: [f32; 2]) ->
     (((to_scene - to_object) / apart).clamp(-1.0, 1.0) * weight) as f32
 }
 
-/// The evidence for `image` from its `cut` and the `neighbour` frame: None when the scene's
-/// motion cannot be told (too few of its points track).
+/// The evidence for `image` from its `cut` and the `neighbour` frame. None where it would say
+/// nothing: the scene's motion cannot be told (too few of its points track), the object's does not
+/// fit the cut's own points, or the neighbour is of another size.
 pub fn flow_evidence(image: &RgbImage, cut: &Mask, neighbour: &RgbImage) -> Result<Option<FlowEvidence>, MaskError> {
     let (w, h) = (cut.width, cut.height);
     if (image.width() as usize, image.height() as usize) != (w, h) {

@@ -153,7 +153,7 @@ pub fn masks_from_clicks(
     // A correction starts from the frame's current mask; the first click from nothing.
     let image = scan.load_frame(frame)?;
     let previous = scan.load_mask(frame)?.map(|m| Mask::from_grey(&m)).filter(|m| m.area() > 0);
-    // A fresh frame's cut also weighs the motion to the next frame (or the one before the last).
+    // A fresh frame's cut may also weigh the motion to the next frame (on the last, the one before).
     let neighbour = match previous {
         None if n > 1 && segmenter.weighs_evidence() => {
             Some(scan.load_frame(if frame + 1 < n { frame + 1 } else { frame - 1 })?)
