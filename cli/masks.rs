@@ -32,7 +32,7 @@ pub struct Args {
     tracker: Option<PathBuf>,
     /// Built-in segmenter: on a frame with no mask yet, cut again with the motion to the next frame
     /// (takes in faces of the object the colours gave to the scene, and sometimes the hand: README,
-    /// "Masks"). Off by default: better first cuts, but fewer tracked scans passed with it.
+    /// "Masks"). Off by default: better first cuts, but tracked scans came out no better with it.
     #[arg(long, conflicts_with = "segmenter")]
     keyframe_motion: bool,
 }

@@ -71,7 +71,7 @@ pub struct GraphCutConfig {
     /// know from elsewhere in the scene, newly covers the background).
     pub evidence_weight: f32,
     /// Cut a fresh keyframe again with the motion to the next frame (`keyframe::segment_keyframe`;
-    /// `fmov masks --keyframe-motion`). Off by default: better first cuts, worse tracked scans
+    /// `fmov masks --keyframe-motion`). Off by default: better first cuts, tracked scans no better
     /// (README, "Masks").
     pub keyframe_motion: bool,
     /// The weight of that motion's evidence, which must outweigh colour models learned from one
