@@ -189,16 +189,18 @@ mod tests {
         })
     }
 
+    /// A mask of [`frame`]'s size holding the rectangle `xs` x `ys`.
+    fn rectangle(xs: std::ops::Range<usize>, ys: std::ops::Range<usize>) -> Mask {
+        let (w, h) = (240, 160);
+        Mask { width: w, height: h, data: (0..w * h).map(|i| xs.contains(&(i % w)) && ys.contains(&(i / w))).collect() }
+    }
+
     #[test]
     fn the_motion_to_the_next_frame_tells_the_objects_faces_from_the_wall() {
         let (first, next) = (frame((0, 0), 0), frame((7, 2), 1));
-        let (w, h) = (240, 160);
+        let w = 240;
         // The first cut took the red face only.
-        let cut = Mask {
-            width: w,
-            height: h,
-            data: (0..w * h).map(|i| (80..130).contains(&(i % w)) && (50..110).contains(&(i / w))).collect(),
-        };
+        let cut = rectangle(80..130, 50..110);
         let evidence = flow_evidence(&first, &cut, &next).expect("evidence").expect("a scene motion");
         let mean = |xs: std::ops::Range<usize>, ys: std::ops::Range<usize>| {
             let v: Vec<f32> =
@@ -223,12 +225,7 @@ mod tests {
     fn a_keyframe_cut_takes_in_the_face_the_colours_gave_to_the_wall() {
         use super::super::segment::{GraphCutConfig, GraphCutSegmenter};
         let (first, next) = (frame((0, 0), 0), frame((7, 2), 1));
-        let (w, h) = (240, 160);
-        let box_mask = Mask {
-            width: w,
-            height: h,
-            data: (0..w * h).map(|i| (80..160).contains(&(i % w)) && (50..110).contains(&(i / w))).collect(),
-        };
+        let box_mask = rectangle(80..160, 50..110);
         let click = [Click { x: 105.0, y: 80.0, positive: true }];
         // Flat synthetic colours make the colour models far surer than a camera's: the evidence is
         // weighed to match, so that this tests what it brings to the cut.
