@@ -7,7 +7,7 @@ mod common;
 use common::{copy_tree, first_frames, synthetic_scan};
 use fmov_core::masks::keyframe::segment_keyframe;
 use fmov_core::masks::propagate::{Keyframes, masks_from_clicks};
-use fmov_core::masks::segment::{GraphCutConfig, GraphCutSegmenter};
+use fmov_core::masks::segment::{GraphCutConfig, GraphCutSegmenter, Segmenter};
 use fmov_core::masks::track::BuiltinTracker;
 use fmov_core::masks::{Click, Mask};
 use fmov_core::scan::Scan;
@@ -40,9 +40,11 @@ fn centre_click(mask: &Mask) -> Click {
 /// a positive click on a missed part when that is the larger mistake).
 fn user_clicks(scan: &Scan, frame: usize, truth: &Mask, positive_fixes: bool) -> Vec<Click> {
     let image = scan.load_frame(frame).expect("frame");
-    // `fmov masks` cuts a frame with no mask yet with the motion to the next one as well.
+    // As `fmov masks`: a frame with no mask yet may be cut with the motion to its neighbour too.
     let fresh = scan.load_mask(frame).expect("mask").is_none();
-    let neighbour = (fresh && frame + 1 < scan.len()).then(|| scan.load_frame(frame + 1).expect("frame"));
+    let neighbour = fmov_core::masks::keyframe::neighbour_of(frame, scan.len())
+        .filter(|_| fresh && segmenter().weighs_evidence())
+        .map(|k| scan.load_frame(k).expect("frame"));
     user_clicks_on(&image, neighbour.as_ref(), truth, positive_fixes)
 }
 

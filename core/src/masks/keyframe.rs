@@ -99,7 +99,7 @@ pub fn flow_evidence(image: &RgbImage, cut: &Mask, neighbour: &RgbImage) -> Resu
     let tracked = track_points(image, neighbour, &points)?;
     // The object's motion comes from the cut's points: where most of them do not follow it (a thin
     // object with few points inside, a cut of the wrong thing), it says nothing about the others.
-    let depth = super::distance::distance_to(&cut.data, w, h, true);
+    let depth = m.depth_inside();
     let inside: Vec<([f32; 2], [f32; 2])> = points
         .iter()
         .zip(&tracked)
@@ -113,6 +113,12 @@ pub fn flow_evidence(image: &RgbImage, cut: &Mask, neighbour: &RgbImage) -> Resu
     let values =
         points.iter().zip(&tracked).map(|(&p, q)| q.map_or(0.0, |q| follows(&m.object, &scene, p, q))).collect();
     Ok(Some(FlowEvidence { width: w, origin: (gx0, gy0), cols, rows, values }))
+}
+
+/// The frame whose motion helps cut keyframe `frame` of a scan of `frames`: the next one, or on the
+/// last frame the one before; None in a scan of one frame.
+pub fn neighbour_of(frame: usize, frames: usize) -> Option<usize> {
+    if frame + 1 < frames { Some(frame + 1) } else { frame.checked_sub(1) }
 }
 
 /// Segments keyframe `image` from `clicks`. On a fresh frame (no `previous` mask) with a
@@ -157,6 +163,13 @@ mod tests {
         // Motions a pixel apart say nothing.
         let close = Similarity { tx: 1.0, ..Similarity::IDENTITY };
         assert_eq!(follows(&close, &scene, [10.0, 10.0], [11.0, 10.0]), 0.0);
+    }
+
+    #[test]
+    fn the_neighbour_is_the_next_frame_or_on_the_last_the_one_before() {
+        assert_eq!(neighbour_of(0, 10), Some(1));
+        assert_eq!(neighbour_of(9, 10), Some(8));
+        assert_eq!(neighbour_of(0, 1), None);
     }
 
     /// A wall of brown and beige patches that moves by (1, 0), and on it a textured box of two faces

@@ -154,10 +154,8 @@ pub fn masks_from_clicks(
     let image = scan.load_frame(frame)?;
     let previous = scan.load_mask(frame)?.map(|m| Mask::from_grey(&m)).filter(|m| m.area() > 0);
     // A fresh frame's cut may also weigh the motion to the next frame (on the last, the one before).
-    let neighbour = match previous {
-        None if n > 1 && segmenter.weighs_evidence() => {
-            Some(scan.load_frame(if frame + 1 < n { frame + 1 } else { frame - 1 })?)
-        }
+    let neighbour = match super::keyframe::neighbour_of(frame, n) {
+        Some(k) if previous.is_none() && segmenter.weighs_evidence() => Some(scan.load_frame(k)?),
         _ => None,
     };
     let mask = super::keyframe::segment_keyframe(segmenter, &image, clicks, previous.as_ref(), neighbour.as_ref())
