@@ -295,3 +295,97 @@ fn first_cut_iou_table() {
     }
     println!("first cut: {good} of {all} at IoU >= 0.9, mean {:.3}", sum / all as f64);
 }
+
+/// The click a user gives to correct a frame's mask: on the deepest point of its largest mistake,
+/// positive on a part it missed, negative on a part it wrongly took; None when no mistake is 2 px deep.
+fn correction_click(mask: &Mask, truth: &Mask) -> Option<Click> {
+    let deepest = |wrong: Vec<bool>, positive: bool| {
+        let d = fmov_core::masks::distance::distance_to(&wrong, mask.width, mask.height, true);
+        let (i, depth) = d.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|(i, d)| (i, *d))?;
+        Some((Click { x: (i % mask.width) as f32, y: (i / mask.width) as f32, positive }, depth))
+    };
+    let missed = deepest(mask.data.iter().zip(&truth.data).map(|(m, t)| !*m && *t).collect(), true)?;
+    let taken = deepest(mask.data.iter().zip(&truth.data).map(|(m, t)| *m && !*t).collect(), false)?;
+    let (click, depth) = if missed.1 >= taken.1 { missed } else { taken };
+    (depth >= 2.0).then_some(click)
+}
+
+/// A user correcting tracked scans: after the first frame's clicks (as in `shared_scans_iou_table`),
+/// up to `FMOV_CORRECTIONS` (default 3) single clicks, each on the worst frame at the deepest point of
+/// its largest mistake (`correction_click`), each re-propagating the masks (`fmov masks --frame K
+/// --click ...`), until the scan meets the targets (mean IoU >= 0.9, no frame below 0.7).
+/// `FMOV_MASK_OBJECTS` and `FMOV_CORRECTION_SEEDS` (default 4-7) pick the scans. Prints each scan's
+/// mean / worst IoU after each click, then how many scans pass after 0, 1, 2, ... corrections.
+#[test]
+#[ignore = "minutes; measures corrections on many synthetic scans"]
+fn corrections_table() {
+    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| YCB_OBJECTS.into());
+    let seeds: Vec<u64> = std::env::var("FMOV_CORRECTION_SEEDS")
+        .ok()
+        .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
+        .unwrap_or_else(|| (4..=7).collect());
+    let corrections: usize = std::env::var("FMOV_CORRECTIONS").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
+    let mut passing = vec![0usize; corrections + 1];
+    let mut scans = 0;
+    for name in objects.split(',') {
+        let mesh = fmov_core::mesh::TriMesh::load(&shared.join("ycb").join(name).join("mesh.obj")).expect("mesh");
+        for &seed in &seeds {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let options =
+                SynthOptions { frames: 100, seed, occluder: true, moving_camera: true, ..SynthOptions::default() };
+            fmov_core::synth::synthesize(&mesh, &options, dir.path(), false, &|_| {}).expect("synth");
+            let source = Scan::open(dir.path()).expect("synthetic scan");
+            let truth: Vec<Mask> = (0..source.len())
+                .map(|i| Mask::from_grey(&source.load_mask(i).expect("mask").expect("ground-truth mask")))
+                .collect();
+            std::fs::remove_dir_all(source.root.join("masks")).expect("remove masks");
+            let scan = Scan::open(dir.path()).expect("reopen");
+            run(&scan, 0, &user_clicks(&scan, 0, &truth[0], false));
+            let mut line = format!("{name} seed {seed}:");
+            scans += 1;
+            for k in 0..=corrections {
+                let iou = ious(&scan, &truth);
+                let mean = iou.iter().sum::<f64>() / iou.len() as f64;
+                let (worst_frame, worst) =
+                    iou.iter().copied().enumerate().min_by(|a, b| a.1.total_cmp(&b.1)).expect("frames");
+                line += &format!(" {mean:.3} / {worst:.3}");
+                if mean >= 0.9 && worst >= 0.7 {
+                    for p in &mut passing[k..] {
+                        *p += 1;
+                    }
+                    break;
+                }
+                if k == corrections {
+                    break;
+                }
+                let scan = Scan::open(dir.path()).expect("reopen");
+                let mask = Mask::from_grey(&scan.load_mask(worst_frame).expect("mask").expect("tracked mask"));
+                let Some(click) = correction_click(&mask, &truth[worst_frame]) else { break };
+                run(&scan, worst_frame, &[click]);
+                if let Some(keep) = std::env::var_os("FMOV_MASK_KEEP")
+                    .map(|dir| PathBuf::from(dir).join(format!("{name}_{seed}_{k}_frame{worst_frame}")))
+                {
+                    std::fs::create_dir_all(&keep).expect("keep");
+                    scan.load_frame(worst_frame).expect("frame").save(keep.join("frame.png")).expect("frame");
+                    mask.to_grey().save(keep.join("before.png")).expect("mask");
+                    let corrected = Scan::open(dir.path()).expect("reopen").load_mask(worst_frame).expect("mask");
+                    corrected.expect("corrected mask").save(keep.join("after.png")).expect("mask");
+                    truth[worst_frame].to_grey().save(keep.join("truth.png")).expect("truth");
+                    std::fs::write(keep.join("click.txt"), format!("{click:?}")).expect("click");
+                }
+                let after = ious(&scan, &truth);
+                let worse = iou.iter().zip(&after).filter(|(b, a)| **a < **b - 0.05).count();
+                line += &format!(
+                    " -> frame {worst_frame} {} ({worst:.3} -> {:.3}, {worse} frames worse) ->",
+                    if click.positive { "+" } else { "-" },
+                    after[worst_frame]
+                );
+            }
+            println!("{line}");
+        }
+    }
+    for (k, p) in passing.iter().enumerate() {
+        println!("after {k} correction clicks: {p} of {scans} scans pass");
+    }
+}

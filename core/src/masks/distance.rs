@@ -76,6 +76,41 @@ pub fn connected_to(label: &[bool], w: usize, h: usize, seeds: &[usize]) -> Vec<
     flood(w, h, seeds, |i| label[i])
 }
 
+/// The 4-connected parts of `set`: per pixel its part's number (0 outside `set`, parts from 1), and
+/// each part's size (index 0 unused).
+pub fn parts(set: &[bool], w: usize, h: usize) -> (Vec<u32>, Vec<usize>) {
+    let mut label = vec![0u32; w * h];
+    let mut sizes = vec![0usize];
+    let mut stack = Vec::new();
+    for start in 0..w * h {
+        if !set[start] || label[start] != 0 {
+            continue;
+        }
+        let id = sizes.len() as u32;
+        let mut size = 0;
+        label[start] = id;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            size += 1;
+            let (x, y) = (i % w, i / w);
+            let next = [
+                (x > 0).then(|| i - 1),
+                (x + 1 < w).then(|| i + 1),
+                (y > 0).then(|| i - w),
+                (y + 1 < h).then(|| i + w),
+            ];
+            for j in next.into_iter().flatten() {
+                if set[j] && label[j] == 0 {
+                    label[j] = id;
+                    stack.push(j);
+                }
+            }
+        }
+        sizes.push(size);
+    }
+    (label, sizes)
+}
+
 /// Bounding box (x0, y0, x1, y1, inclusive) of the `true` pixels of a row-major image `w` wide.
 pub fn bounding_box(set: &[bool], w: usize) -> Option<(usize, usize, usize, usize)> {
     let mut b: Option<(usize, usize, usize, usize)> = None;
@@ -103,6 +138,15 @@ mod tests {
         // Distance to the outside of a full image is "far".
         let inside = distance_to(&vec![true; w * h], w, h, true);
         assert!(inside[0] > 20.0);
+    }
+
+    #[test]
+    fn parts_are_numbered_and_counted() {
+        let set = [true, true, false, true, false, false, true, true];
+        let (label, sizes) = parts(&set, 4, 2);
+        // Row 0: [x x . x], row 1: [. . x x]: the right column joins the last three.
+        assert_eq!(label, vec![1, 1, 0, 2, 0, 0, 2, 2]);
+        assert_eq!(sizes, vec![0, 2, 3]);
     }
 
     #[test]

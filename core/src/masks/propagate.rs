@@ -15,6 +15,11 @@ use thiserror::Error;
 
 pub const KEYFRAMES_FILE: &str = "keyframes.json";
 
+/// A correction's propagation stops once its masks agree (IoU) with those already there on this
+/// many frames running.
+const AGREE_IOU: f64 = 0.95;
+const AGREE_FRAMES: usize = 3;
+
 #[derive(Debug, Error)]
 pub enum PropagateError {
     #[error("frame {frame} does not exist: the scan has {frames} frames (0 .. {})", frames.saturating_sub(1))]
@@ -128,6 +133,29 @@ fn write_mask(scan: &Scan, i: usize, mask: &Mask) -> Result<(), PropagateError> 
     Ok(())
 }
 
+/// The frames a keyframe's mask is propagated to, ahead of it and behind it (in the order they are
+/// made): up to the neighbouring keyframes, or the scan's ends where there is none, but only the
+/// frames nearer to it than to the other keyframe (or as near). A frame nearer to the other keyframe
+/// keeps the mask tracked from there, over fewer steps: a correction of the last frame used to make
+/// every mask again back to the first keyframe, and when the click had not repaired its own frame,
+/// that spoilt the frames that were right.
+pub fn propagation_ranges(
+    frame: usize,
+    frames: usize,
+    prev_key: Option<usize>,
+    next_key: Option<usize>,
+) -> (Vec<usize>, Vec<usize>) {
+    let ahead = match next_key {
+        Some(k) => (frame + 1..k).filter(|&i| i - frame <= k - i).collect(),
+        None => (frame + 1..frames).collect(),
+    };
+    let behind = match prev_key {
+        Some(k) => (k + 1..frame).rev().filter(|&i| frame - i <= i - k).collect(),
+        None => (0..frame).rev().collect(),
+    };
+    (ahead, behind)
+}
+
 /// Makes `frame` a keyframe with `clicks`, segments it and propagates its mask both ways up to the
 /// neighbouring keyframes. `progress(done, total)` after each mask; `cancel` checked between frames.
 pub fn masks_from_clicks(
@@ -165,15 +193,15 @@ pub fn masks_from_clicks(
     keyframes.keyframes.push(Keyframe { frame, clicks: clicks.to_vec() });
     keyframes.keyframes.sort_by_key(|k| k.frame);
     keyframes.write(&scan.root)?;
-    let next_key = keyframes.keyframes.iter().map(|k| k.frame).find(|&k| k > frame).unwrap_or(n);
+    let next_key = keyframes.keyframes.iter().map(|k| k.frame).find(|&k| k > frame);
     let prev_key = keyframes.keyframes.iter().map(|k| k.frame).filter(|&k| k < frame).max();
-    let total = 1 + (next_key - frame - 1) + prev_key.map_or(frame, |p| frame - p - 1);
+    let (ahead, behind) = propagation_ranges(frame, n, prev_key, next_key);
+    let total = 1 + ahead.len() + behind.len();
     let mut written = vec![frame];
     progress(written.len(), total);
-    for range in
-        [(frame + 1..next_key).collect::<Vec<_>>(), (prev_key.map_or(0, |p| p + 1)..frame).rev().collect::<Vec<_>>()]
-    {
+    for range in [ahead, behind] {
         let (mut from_img, mut from_mask) = (image.clone(), mask.clone());
+        let mut agreeing = 0;
         // The next frame is read on the other thread while this one is tracked.
         let mut next = range.first().map(|&i| scan.load_frame(i));
         for (k, &i) in range.iter().enumerate() {
@@ -191,12 +219,38 @@ pub fn masks_from_clicks(
             );
             next = read;
             let m = m.map_err(err(i))?;
+            // Where the masks already there agree with the correction's for a few frames running,
+            // the frames beyond keep theirs: the correction has nothing to change there, and
+            // re-tracking them would only add steps of drift.
+            let before = scan.load_mask(i)?.map(|old| Mask::from_grey(&old));
+            agreeing = if before.is_some_and(|old| old.iou(&m) >= AGREE_IOU) { agreeing + 1 } else { 0 };
             write_mask(scan, i, &m)?;
             written.push(i);
             progress(written.len(), total);
+            if agreeing >= AGREE_FRAMES {
+                break;
+            }
             (from_img, from_mask) = (to, m);
         }
     }
+    progress(total, total);
     let seconds_per_frame = t0.elapsed().as_secs_f64() / written.len() as f64;
     Ok(MasksSummary { written, backup, seconds_per_frame })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::propagation_ranges;
+
+    #[test]
+    fn a_keyframe_takes_the_frames_nearer_to_it_than_to_its_neighbours() {
+        // The first click: the whole scan, both ways.
+        assert_eq!(propagation_ranges(2, 5, None, None), (vec![3, 4], vec![1, 0]));
+        // A correction of the last frame, keyframe 0 before it: frames 5-9 of 0..10 (5 is as near).
+        assert_eq!(propagation_ranges(10, 11, Some(0), None), (vec![], vec![9, 8, 7, 6, 5]));
+        // Between keyframes 2 and 9: 6 and 7 ahead of 5 (8 is nearer to 9), 4 behind it (3 to 2).
+        assert_eq!(propagation_ranges(5, 20, Some(2), Some(9)), (vec![6, 7], vec![4]));
+        // Next to a keyframe: nothing that way.
+        assert_eq!(propagation_ranges(5, 20, Some(4), Some(6)), (vec![], vec![]));
+    }
 }

@@ -199,60 +199,89 @@ impl GraphCutSegmenter {
         match prior {
             // Tracking: the prior is right but for its boundary, which is decided again in a band.
             Some(p) if clicks.is_empty() => {
-                let (x0, y0, x1, y1) = p.bounding_box().unwrap_or((0, 0, w - 1, h - 1));
-                let bdiag = (((x1 - x0).pow(2) + (y1 - y0).pow(2)) as f32).sqrt();
-                let band = (cfg.prior_band * bdiag).max(6.0);
-                let (inside, outside) = rayon::join(
-                    || super::distance::distance_to(&p.data, w, h, false),
-                    || super::distance::distance_to(&p.data, w, h, true),
-                );
-                for i in 0..w * h {
-                    if p.data[i] && outside[i] > band {
-                        fixed[i] = Fixed::Object;
-                    } else if !p.data[i] && inside[i] > band {
-                        fixed[i] = Fixed::Background;
-                    }
-                }
+                fix_all_but_a_band(&p.data, w, h, cfg.prior_band, &mut fixed);
                 let label = p.data.clone();
                 self.rounds(&rgb, w, h, fixed, label, models, None, true, &pos, &neg)
+            }
+            // A correction with negative clicks only: the mask is right but for what they land on.
+            // That goes (the part of the mask a click lands in when it is not the mask's largest, or
+            // else the smooth region around the click), and the new boundary is decided again in a
+            // band, as in tracking: deciding the whole frame again lost what tracking got right.
+            Some(p) if pos.is_empty() => {
+                let trimmed = without_stray_parts_clicked(&p.data, w, h, &neg);
+                let marked = marked_smooth_regions(&rgb, w, h, &trimmed, &neg);
+                let label: Vec<bool> = trimmed.iter().zip(&marked).map(|(t, m)| *t && !*m).collect();
+                fix_all_but_a_band(&label, w, h, cfg.prior_band, &mut fixed);
+                for (f, m) in fixed.iter_mut().zip(&marked) {
+                    if *m {
+                        *f = Fixed::Background;
+                    }
+                }
+                self.rounds(&rgb, w, h, fixed, label, None, None, true, &pos, &neg)
             }
             // Clicks, on a fresh frame or as a correction of its mask: the whole image is decided
             // again, starting from the mask (if any) and disks around the positive clicks.
             _ => {
-                // Of an old mask only the parts the positive clicks land in are trusted (a click beside
-                // the mask says the mask is somewhere else); with negative clicks only, all of it.
+                // Of an old mask, at first, only the parts the positive clicks land in are trusted
+                // (with negative clicks only, all of it); the other parts are weighed against the cut
+                // the clicks give (`parts_kept_beside`).
                 let clicked: Vec<usize> = pos.iter().map(|&(x, y)| y as usize * w + x as usize).collect();
-                let kept = prior.map(|p| {
-                    if pos.is_empty() { p.data.clone() } else { super::distance::connected_to(&p.data, w, h, &clicked) }
+                // In a correction, what a negative click lands on goes, as far as it reaches smoothly.
+                let marked = prior.map(|p| marked_smooth_regions(&rgb, w, h, &p.data, &neg));
+                let kept = prior.zip(marked.as_ref()).map(|(p, marked)| {
+                    let kept = if pos.is_empty() {
+                        p.data.clone()
+                    } else {
+                        super::distance::connected_to(&p.data, w, h, &clicked)
+                    };
+                    kept.iter().zip(marked).map(|(k, m)| *k && !*m).collect::<Vec<bool>>()
                 });
+                for (f, m) in fixed.iter_mut().zip(marked.iter().flatten()) {
+                    if *m {
+                        *f = Fixed::Background;
+                    }
+                }
                 for i in 0..w * h {
                     let (x, y) = (i % w, i / w);
                     if x < 2 || y < 2 || x + 2 >= w || y + 2 >= h {
                         fixed[i] = Fixed::Background;
                     }
                 }
-                // With positive clicks the object is what connects to them (a wrong part of the old mask
-                // goes); with only negative ones, what is left of the old mask.
-                let attempt = |seed: f32| {
-                    let label = (0..w * h)
-                        .map(|i| near_any(i % w, i / w, &pos, seed) || kept.as_ref().is_some_and(|k| k[i]))
-                        .collect();
-                    self.rounds(&rgb, w, h, fixed.clone(), label, None, evidence, pos.is_empty(), &pos, &neg)
+                // The object is what connects to the positive clicks, or in a correction also to the
+                // parts of the old mask kept (a finger may lie between them); with only negative
+                // clicks, what is left of the old mask.
+                let attempt = |seed: f32, kept: Option<&Vec<bool>>| {
+                    let label =
+                        (0..w * h).map(|i| near_any(i % w, i / w, &pos, seed) || kept.is_some_and(|k| k[i])).collect();
+                    self.rounds(&rgb, w, h, fixed.clone(), label, None, evidence, kept.is_some(), &pos, &neg)
                 };
                 // A thin object (a banana, a pen) fills little of the first model's disk, whose colours
                 // are then mostly the background's: the cut takes in the scene around it. Such a mask is
                 // no hand-held object, so the disk is shrunk until the cut is one (or kept if none is).
-                let first = attempt(cfg.seed_radius * diag)?;
-                if pos.is_empty() || !swallows_the_scene(&first) {
+                let cut_from = |kept: Option<&Vec<bool>>| -> Result<Mask, MaskError> {
+                    let first = attempt(cfg.seed_radius * diag, kept)?;
+                    if pos.is_empty() || !swallows_the_scene(&first) {
+                        return Ok(first);
+                    }
+                    for shrink in [2.0, 4.0] {
+                        let smaller = attempt(cfg.seed_radius * diag / shrink, kept)?;
+                        if !swallows_the_scene(&smaller) {
+                            return Ok(smaller);
+                        }
+                    }
+                    Ok(first)
+                };
+                let first = cut_from(kept.as_ref())?;
+                let (Some(old), Some(kept), Some(marked)) = (prior, kept.as_ref(), marked.as_ref()) else {
+                    return Ok(first);
+                };
+                let rest: Vec<bool> = (0..w * h).map(|i| old.data[i] && !kept[i] && !marked[i]).collect();
+                let beside = parts_kept_beside(&rgb, &rest, &first, cfg.components);
+                if beside.iter().all(|b| !b) {
                     return Ok(first);
                 }
-                for shrink in [2.0, 4.0] {
-                    let smaller = attempt(cfg.seed_radius * diag / shrink)?;
-                    if !swallows_the_scene(&smaller) {
-                        return Ok(smaller);
-                    }
-                }
-                Ok(first)
+                let kept: Vec<bool> = kept.iter().zip(&beside).map(|(k, b)| *k || *b).collect();
+                cut_from(Some(&kept))
             }
         }
     }
@@ -347,6 +376,92 @@ fn swallows_the_scene(mask: &Mask) -> bool {
     let near = 4;
     let sides = [x0 <= near, y0 <= near, x1 + near + 1 >= w, y1 + near + 1 >= h];
     sides.iter().filter(|s| **s).count() >= 3
+}
+
+/// In a correction, which parts of the rest of the old mask stay (`rest`: the parts the positive
+/// clicks did not land in, less what negative clicks marked): those beside the cut the clicks give
+/// (within half its bounding-box diagonal) whose pixels mostly look like it (its colour model over
+/// the rest of the frame's). A click that adds a part the mask missed (a face beyond a finger) keeps
+/// the rest of the mask; a click on the object where the mask had slid onto the scene drops what the
+/// mask had taken. Parts under 20 px go.
+fn parts_kept_beside(rgb: &[[u8; 3]], rest: &[bool], cut: &Mask, components: usize) -> Vec<bool> {
+    let (w, h) = (cut.width, cut.height);
+    let Some((x0, y0, x1, y1)) = cut.bounding_box() else { return vec![false; w * h] };
+    let reach = ((x1 - x0).pow(2) as f32 + (y1 - y0).pow(2) as f32).sqrt() / 2.0;
+    let Some((fg, bg)) = fit_models(rgb, &cut.data, components, 0) else { return vec![false; w * h] };
+    let to_cut = super::distance::distance_to(&cut.data, w, h, false);
+    let (part, sizes) = super::distance::parts(rest, w, h);
+    // Per part: how near it comes to the cut, and how many of its pixels look like the cut.
+    let (mut nearest, mut alike) = (vec![f32::INFINITY; sizes.len()], vec![0usize; sizes.len()]);
+    for i in (0..w * h).filter(|&i| part[i] != 0) {
+        let p = part[i] as usize;
+        nearest[p] = nearest[p].min(to_cut[i]);
+        alike[p] += usize::from(fg.log_likelihood(rgb[i]) >= bg.log_likelihood(rgb[i]));
+    }
+    let stays: Vec<bool> =
+        (0..sizes.len()).map(|p| p > 0 && sizes[p] >= 20 && nearest[p] <= reach && 2 * alike[p] >= sizes[p]).collect();
+    part.iter().map(|&p| stays[p as usize]).collect()
+}
+
+/// Fixes to their label the pixels of `mask` farther than a band (`band` of its bounding box's
+/// diagonal, at least 6 px) from its boundary: the cut decides only the band.
+fn fix_all_but_a_band(mask: &[bool], w: usize, h: usize, band: f32, fixed: &mut [Fixed]) {
+    let (x0, y0, x1, y1) = super::distance::bounding_box(mask, w).unwrap_or((0, 0, w - 1, h - 1));
+    let bdiag = (((x1 - x0).pow(2) + (y1 - y0).pow(2)) as f32).sqrt();
+    let band = (band * bdiag).max(6.0);
+    let (inside, outside) = rayon::join(
+        || super::distance::distance_to(mask, w, h, false),
+        || super::distance::distance_to(mask, w, h, true),
+    );
+    for i in 0..w * h {
+        if mask[i] && outside[i] > band {
+            fixed[i] = Fixed::Object;
+        } else if !mask[i] && inside[i] > band {
+            fixed[i] = Fixed::Background;
+        }
+    }
+}
+
+/// A mask less the parts of it (4-connected) that negative clicks land in, unless the part is its
+/// largest: a click on a stray patch of the scene the mask took says none of that patch is the object.
+fn without_stray_parts_clicked(mask: &[bool], w: usize, h: usize, neg: &[(f32, f32)]) -> Vec<bool> {
+    let (part, sizes) = super::distance::parts(mask, w, h);
+    let largest = sizes.iter().copied().max().unwrap_or(0);
+    let stray: Vec<u32> = neg
+        .iter()
+        .map(|&(x, y)| part[y as usize * w + x as usize])
+        .filter(|&p| p != 0 && sizes[p as usize] < largest)
+        .collect();
+    mask.iter().zip(&part).map(|(m, p)| *m && !stray.contains(p)).collect()
+}
+
+/// In a correction, the part of the old mask each negative click lands in: grown from the click
+/// through neighbours within a few levels of each other (a shaded arm, a finger), so stopping at the
+/// edges between it and the object. The patch of the click's own colour took only a disc out of a
+/// shaded arm, and the object model learned from the rest of the mask put it back.
+fn marked_smooth_regions(rgb: &[[u8; 3]], w: usize, h: usize, mask: &[bool], neg: &[(f32, f32)]) -> Vec<bool> {
+    const STEP: f32 = 8.0;
+    let mut region = vec![false; w * h];
+    let mut stack = Vec::new();
+    for &(x, y) in neg {
+        let s = y as usize * w + x as usize;
+        if mask[s] && !region[s] {
+            region[s] = true;
+            stack.push(s);
+        }
+    }
+    while let Some(i) = stack.pop() {
+        let (x, y) = (i % w, i / w);
+        let next =
+            [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)];
+        for j in next.into_iter().flatten() {
+            if !region[j] && mask[j] && colour_dist2(rgb[j], rgb[i]) <= STEP * STEP {
+                region[j] = true;
+                stack.push(j);
+            }
+        }
+    }
+    region
 }
 
 /// How far from a negative click the patch of its colour reaches.
@@ -571,6 +686,88 @@ mod tests {
         assert!(truth.data[140 * 320 + 160], "the click is on the bar");
         let mask = GraphCutSegmenter::default().segment(&image, &[click], None).expect("segment");
         assert!(mask.iou(&truth) > 0.8, "IoU {} (area {} of {})", mask.iou(&truth), mask.area(), truth.area());
+    }
+
+    /// A printed box on an olive floor, its white face (red stripes) and its red face (white stripes)
+    /// split by a finger across it: the mask a correction starts from, and the frame.
+    fn box_behind_a_finger() -> (RgbImage, Mask) {
+        let (w, h) = (240u32, 180u32);
+        let on_box = |x: u32, y: u32| (40..200).contains(&x) && (50..130).contains(&y);
+        let image = RgbImage::from_fn(w, h, |x, y| {
+            let n = ((x * 37 + y * 91) % 23) as u8;
+            if (104..122).contains(&x) && (20..170).contains(&y) {
+                return image::Rgb([225 - n, 170 - n, 140 - n]);
+            }
+            if on_box(x, y) {
+                let stripe = y % 5 < 2;
+                let white = if x < 104 { !stripe } else { stripe };
+                return image::Rgb(if white { [235 - n, 232 - n, 228 - n] } else { [200 - n, 30 + n, 35] });
+            }
+            image::Rgb([120 + n, 112 + n, 70 + n / 2])
+        });
+        let data = (0..w * h).map(|i| on_box(i % w, i / w) && !(104..122).contains(&(i % w))).collect();
+        (image, Mask { width: w as usize, height: h as usize, data })
+    }
+
+    #[test]
+    fn a_correction_click_on_a_missed_part_keeps_the_rest_of_the_mask() {
+        let (image, truth) = box_behind_a_finger();
+        // The tracker kept the red face and lost the white one beyond the finger.
+        let mut old = truth.clone();
+        for (i, m) in old.data.iter_mut().enumerate() {
+            *m &= i % 240 >= 122;
+        }
+        let click = Click { x: 70.0, y: 90.0, positive: true };
+        let seg = GraphCutSegmenter::default();
+        let fresh = seg.segment(&image, &[click], None).expect("segment");
+        assert!(fresh.iou(&old) < 0.1, "the click's own cut takes the red face too: this tests nothing");
+        let mask = seg.segment(&image, &[click], Some(&old)).expect("segment");
+        assert!(mask.iou(&truth) > 0.9, "IoU {} (the click's own cut: {})", mask.iou(&truth), fresh.iou(&truth));
+    }
+
+    #[test]
+    fn a_correction_click_on_the_object_drops_the_scene_the_mask_had_slid_onto() {
+        let (image, truth) = box_behind_a_finger();
+        // A mask on the floor beside the box.
+        let old = Mask {
+            width: 240,
+            height: 180,
+            data: (0..240 * 180).map(|i| (i % 240 < 35) && (60..120).contains(&(i / 240))).collect(),
+        };
+        let mask = GraphCutSegmenter::default()
+            .segment(&image, &[Click { x: 160.0, y: 90.0, positive: true }], Some(&old))
+            .expect("segment");
+        assert_eq!(mask.iou(&old), 0.0, "the floor kept");
+        assert!(mask.data.iter().zip(&truth.data).filter(|(m, t)| **m && **t).count() > truth.area() / 3);
+    }
+
+    #[test]
+    fn a_correction_click_on_a_shaded_arm_the_mask_took_in_takes_all_of_it_out() {
+        // The printed box, and an arm along its right side shaded from dark to light skin.
+        let (w, h) = (240u32, 180u32);
+        let on_box = |x: u32, y: u32| (30..110).contains(&x) && (50..130).contains(&y);
+        let on_arm = |x: u32, y: u32| (110..235).contains(&x) && (70..115).contains(&y);
+        let image = RgbImage::from_fn(w, h, |x, y| {
+            let n = ((x * 37 + y * 91) % 5) as u8;
+            if on_box(x, y) {
+                return image::Rgb(if y % 5 < 2 { [235 - n, 232 - n, 228 - n] } else { [200 - n, 30 + n, 35] });
+            }
+            if on_arm(x, y) {
+                let t = (x - 110) as u8;
+                return image::Rgb([120 + t / 2 + n, 85 + t / 3 + n, 60 + t / 4]);
+            }
+            image::Rgb([80 + 3 * n, 112 + 3 * n, 120 + n])
+        });
+        let mask = |f: &dyn Fn(u32, u32) -> bool| Mask {
+            width: w as usize,
+            height: h as usize,
+            data: (0..w * h).map(|i| f(i % w, i / w)).collect(),
+        };
+        let truth = mask(&on_box);
+        let old = mask(&|x, y| on_box(x, y) || on_arm(x, y));
+        let click = Click { x: 200.0, y: 90.0, positive: false };
+        let out = GraphCutSegmenter::default().segment(&image, &[click], Some(&old)).expect("segment");
+        assert!(out.iou(&truth) > 0.9, "IoU {} (the old mask: {})", out.iou(&truth), old.iou(&truth));
     }
 
     #[test]
