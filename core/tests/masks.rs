@@ -161,6 +161,36 @@ fn a_correction_repairs_the_frames_after_it_and_keeps_the_other_keyframe() {
     assert_eq!(backups, 1, "the first run had nothing to back up, the correction backed up its masks");
 }
 
+/// A correction that changes nothing on its frame (a negative click on the scene beside a right
+/// mask) re-makes no more than the few frames after which the masks agree, and spoils none: the
+/// build before re-made every frame back to the first keyframe.
+#[test]
+fn a_correction_that_changes_nothing_leaves_the_other_frames_alone() {
+    let (_dir, scan, truth) = scan_without_masks(16);
+    run(&scan, 0, &user_clicks(&scan, 0, &truth[0], false));
+    let before = ious(&scan, &truth);
+    assert!(before[15] >= 0.9, "the tracked mask of frame 15 is off ({:.3}): this tests nothing", before[15]);
+    let (x0, y0, _, _) = truth[15].bounding_box().expect("object");
+    let scene = Click { x: x0.saturating_sub(40) as f32, y: y0 as f32, positive: false };
+    let scan = Scan::open(&scan.root).expect("reopen");
+    let summary = masks_from_clicks(
+        &scan,
+        15,
+        &[scene],
+        &segmenter(),
+        &BuiltinTracker::default(),
+        &mut |_, _| {},
+        &AtomicBool::new(false),
+    )
+    .expect("masks");
+    let after = ious(&scan, &truth);
+    println!("written {:?}\nbefore {before:?}\nafter {after:?}", summary.written);
+    assert!(summary.written.len() <= 4, "frames re-made: {:?}", summary.written);
+    for i in 0..16 {
+        assert!(after[i] >= before[i] - 0.01, "frame {i}: {:.3} -> {:.3}", before[i], after[i]);
+    }
+}
+
 #[test]
 fn bad_clicks_are_refused_clearly() {
     let (_dir, scan, _truth) = scan_without_masks(3);

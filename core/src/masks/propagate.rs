@@ -1,8 +1,10 @@
 //! Masks for a whole scan from clicks: the clicked frame becomes a keyframe (its clicks are kept in
-//! `SCAN/keyframes.json`), is segmented, and its mask is propagated forwards and backwards up to the
-//! neighbouring keyframes, whose masks (the user's corrections) are never overwritten. Earlier masks
-//! are copied to `SCAN/masks.backup-<unix time>/` first; each mask is written as soon as it is made,
-//! so a killed run keeps what it did.
+//! `SCAN/keyframes.json`), is segmented, and its mask is propagated forwards and backwards towards the
+//! neighbouring keyframes, whose masks (the user's corrections) are never overwritten: over the
+//! frames nearer to it than to them, and in a correction only until its masks agree with those
+//! already there ([`propagation_ranges`]). Earlier masks are copied to
+//! `SCAN/masks.backup-<unix time>/` first; each mask is written as soon as it is made, so a killed run
+//! keeps what it did.
 
 use super::segment::Segmenter;
 use super::track::{MaskTracker, Reference};
@@ -16,8 +18,10 @@ use thiserror::Error;
 pub const KEYFRAMES_FILE: &str = "keyframes.json";
 
 /// A correction's propagation stops once its masks agree (IoU) with those already there on this
-/// many frames running.
-const AGREE_IOU: f64 = 0.95;
+/// many frames running. 0.8 rather than 0.95: a corrected keyframe is rarely exact, and tracking on
+/// from it until the masks agreed closely re-made frames that were right (one-click corrections on
+/// 24 scans made 255 frames worse by more than 0.05 at 0.8, 377 at 0.95; README, "Masks").
+const AGREE_IOU: f64 = 0.8;
 const AGREE_FRAMES: usize = 3;
 
 #[derive(Debug, Error)]
@@ -156,8 +160,8 @@ pub fn propagation_ranges(
     (ahead, behind)
 }
 
-/// Makes `frame` a keyframe with `clicks`, segments it and propagates its mask both ways up to the
-/// neighbouring keyframes. `progress(done, total)` after each mask; `cancel` checked between frames.
+/// Makes `frame` a keyframe with `clicks`, segments it (a correction of its mask when it has one) and
+/// propagates its mask both ways towards the neighbouring keyframes ([`propagation_ranges`]). `progress(done, total)` after each mask; `cancel` checked between frames.
 pub fn masks_from_clicks(
     scan: &Scan,
     frame: usize,

@@ -127,6 +127,17 @@ impl GraphCutSegmenter {
     }
 }
 
+/// The pixels no farther than `r` from a point.
+fn disc_pixels(w: usize, h: usize, (px, py): (f32, f32), r: f32) -> Vec<usize> {
+    let (x0, y0) = ((px - r).floor().max(0.0) as usize, (py - r).floor().max(0.0) as usize);
+    let (x1, y1) = (((px + r).ceil() as usize).min(w - 1), ((py + r).ceil() as usize).min(h - 1));
+    (y0..=y1)
+        .flat_map(|y| (x0..=x1).map(move |x| (x, y)))
+        .filter(|&(x, y)| near_any(x, y, &[(px, py)], r))
+        .map(|(x, y)| y * w + x)
+        .collect()
+}
+
 /// Chessboard-free Euclidean-ish distance: exact distance to the nearest of a few points.
 fn near_any(x: usize, y: usize, points: &[(f32, f32)], r: f32) -> bool {
     points.iter().any(|&(px, py)| (x as f32 - px).powi(2) + (y as f32 - py).powi(2) <= r * r)
@@ -205,36 +216,35 @@ impl GraphCutSegmenter {
             }
             // A correction with negative clicks only: the mask is right but for what they land on.
             // That goes (the part of the mask a click lands in when it is not the mask's largest, or
-            // else the smooth region around the click), and the new boundary is decided again in a
-            // band, as in tracking: deciding the whole frame again lost what tracking got right.
+            // else the smooth region and the patch of its colour around the click), and nothing else
+            // changes: cutting again, over
+            // the frame or a band, with models learned from this frame alone put back the fingers
+            // that tracking (the keyframe's colours, the motions) had left out.
             Some(p) if pos.is_empty() => {
                 let trimmed = without_stray_parts_clicked(&p.data, w, h, &neg);
-                let marked = marked_smooth_regions(&rgb, w, h, &trimmed, &neg);
-                let label: Vec<bool> = trimmed.iter().zip(&marked).map(|(t, m)| *t && !*m).collect();
-                fix_all_but_a_band(&label, w, h, cfg.prior_band, &mut fixed);
-                for (f, m) in fixed.iter_mut().zip(&marked) {
-                    if *m {
-                        *f = Fixed::Background;
+                let mut marked = marked_smooth_regions(&rgb, w, h, &trimmed, &neg);
+                // And the patch of the click's colour around it, as on a fresh frame (a textured
+                // region has no smooth one).
+                for &(x, y) in &neg {
+                    let r = patch_radius(cfg, w, h);
+                    for i in similar_patch(&rgb, w, h, (x as usize, y as usize), cfg.negative_patch_colour, r) {
+                        marked[i] = true;
                     }
                 }
-                self.rounds(&rgb, w, h, fixed, label, None, None, true, &pos, &neg)
+                let data = trimmed.iter().zip(&marked).map(|(t, m)| *t && !*m).collect();
+                Ok(Mask { width: w, height: h, data })
             }
-            // Clicks, on a fresh frame or as a correction of its mask: the whole image is decided
-            // again, starting from the mask (if any) and disks around the positive clicks.
+            // Positive clicks, on a fresh frame or as a correction of its mask: the whole image is
+            // decided again, starting from the mask (if any) and discs around the clicks.
             _ => {
-                // Of an old mask, at first, only the parts the positive clicks land in are trusted
-                // (with negative clicks only, all of it); the other parts are weighed against the cut
-                // the clicks give (`parts_kept_beside`).
+                // Of an old mask, at first, only the parts the positive clicks land in are trusted,
+                // less what its negative clicks land on (as far as that reaches smoothly); its other
+                // parts are weighed against the cut the clicks give (`parts_kept_beside`).
                 let clicked: Vec<usize> = pos.iter().map(|&(x, y)| y as usize * w + x as usize).collect();
-                // In a correction, what a negative click lands on goes, as far as it reaches smoothly.
                 let marked = prior.map(|p| marked_smooth_regions(&rgb, w, h, &p.data, &neg));
                 let kept = prior.zip(marked.as_ref()).map(|(p, marked)| {
-                    let kept = if pos.is_empty() {
-                        p.data.clone()
-                    } else {
-                        super::distance::connected_to(&p.data, w, h, &clicked)
-                    };
-                    kept.iter().zip(marked).map(|(k, m)| *k && !*m).collect::<Vec<bool>>()
+                    let clicked = super::distance::connected_to(&p.data, w, h, &clicked);
+                    clicked.iter().zip(marked).map(|(k, m)| *k && !*m).collect::<Vec<bool>>()
                 });
                 for (f, m) in fixed.iter_mut().zip(marked.iter().flatten()) {
                     if *m {
@@ -247,20 +257,37 @@ impl GraphCutSegmenter {
                         fixed[i] = Fixed::Background;
                     }
                 }
-                // The object is what connects to the positive clicks, or in a correction also to the
-                // parts of the old mask kept (a finger may lie between them); with only negative
-                // clicks, what is left of the old mask.
+                // The first object model: a disc around each positive click; beside parts of an old
+                // mask kept, only the disc's pixels of the clicked colour (the rest of the model comes
+                // from the old mask, and a click between fingers took the hand in from its disc). The
+                // object is then what connects to the clicks, or to the parts of the old mask kept (a
+                // finger may lie between them).
+                let seeded = |seed: f32, kept: Option<&Vec<bool>>| -> Vec<bool> {
+                    let mut disc = vec![false; w * h];
+                    let beside_old = kept.is_some_and(|k| k.iter().any(|k| *k));
+                    for &(x, y) in &pos {
+                        let patch = if beside_old {
+                            similar_patch(&rgb, w, h, (x as usize, y as usize), cfg.negative_patch_colour, seed)
+                        } else {
+                            disc_pixels(w, h, (x, y), seed)
+                        };
+                        for i in patch {
+                            disc[i] = true;
+                        }
+                    }
+                    disc
+                };
                 let attempt = |seed: f32, kept: Option<&Vec<bool>>| {
-                    let label =
-                        (0..w * h).map(|i| near_any(i % w, i / w, &pos, seed) || kept.is_some_and(|k| k[i])).collect();
+                    let disc = seeded(seed, kept);
+                    let label = (0..w * h).map(|i| disc[i] || kept.is_some_and(|k| k[i])).collect();
                     self.rounds(&rgb, w, h, fixed.clone(), label, None, evidence, kept.is_some(), &pos, &neg)
                 };
-                // A thin object (a banana, a pen) fills little of the first model's disk, whose colours
+                // A thin object (a banana, a pen) fills little of the first model's disc, whose colours
                 // are then mostly the background's: the cut takes in the scene around it. Such a mask is
-                // no hand-held object, so the disk is shrunk until the cut is one (or kept if none is).
+                // no hand-held object, so the disc is shrunk until the cut is one (or kept if none is).
                 let cut_from = |kept: Option<&Vec<bool>>| -> Result<Mask, MaskError> {
                     let first = attempt(cfg.seed_radius * diag, kept)?;
-                    if pos.is_empty() || !swallows_the_scene(&first) {
+                    if !swallows_the_scene(&first) {
                         return Ok(first);
                     }
                     for shrink in [2.0, 4.0] {
