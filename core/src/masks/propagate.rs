@@ -227,7 +227,9 @@ pub fn masks_from_clicks(
             // the frames beyond keep theirs: the correction has nothing to change there, and
             // re-tracking them would only add steps of drift.
             let before = scan.load_mask(i)?.map(|old| Mask::from_grey(&old));
-            agreeing = if before.is_some_and(|old| old.iou(&m) >= AGREE_IOU) { agreeing + 1 } else { 0 };
+            // An empty mask agrees with an empty one, but the tracker may find the object again.
+            let agrees = m.area() > 0 && before.is_some_and(|old| old.iou(&m) >= AGREE_IOU);
+            agreeing = if agrees { agreeing + 1 } else { 0 };
             write_mask(scan, i, &m)?;
             written.push(i);
             progress(written.len(), total);
