@@ -283,6 +283,14 @@ fn shared_scans_iou_table() {
     }
 }
 
+/// The seeds a measuring table runs: the comma-separated list in `var`, or `default`.
+fn seeds_from_env(var: &str, default: std::ops::RangeInclusive<u64>) -> Vec<u64> {
+    std::env::var(var)
+        .ok()
+        .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
+        .unwrap_or_else(|| default.collect())
+}
+
 /// The first cut alone (frame 0, the clicks `user_clicks` gives), over many seeds: the start every
 /// tracked scan depends on. `FMOV_FIRST_CUT_SEEDS` (default 1-20) and `FMOV_MASK_OBJECTS` pick the
 /// scans. Prints each scan's IoU and clicks, then the count at or above 0.9.
@@ -291,10 +299,7 @@ fn shared_scans_iou_table() {
 fn first_cut_iou_table() {
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
     let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| YCB_OBJECTS.into());
-    let seeds: Vec<u64> = std::env::var("FMOV_FIRST_CUT_SEEDS")
-        .ok()
-        .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
-        .unwrap_or_else(|| (1..=20).collect());
+    let seeds = seeds_from_env("FMOV_FIRST_CUT_SEEDS", 1..=20);
     let (mut good, mut all, mut sum) = (0, 0, 0.0);
     for name in objects.split(',') {
         let mesh = fmov_core::mesh::TriMesh::load(&shared.join("ycb").join(name).join("mesh.obj")).expect("mesh");
@@ -351,10 +356,7 @@ fn correction_click(mask: &Mask, truth: &Mask) -> Option<Click> {
 fn corrections_table() {
     let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
     let objects = std::env::var("FMOV_MASK_OBJECTS").unwrap_or_else(|_| YCB_OBJECTS.into());
-    let seeds: Vec<u64> = std::env::var("FMOV_CORRECTION_SEEDS")
-        .ok()
-        .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
-        .unwrap_or_else(|| (4..=7).collect());
+    let seeds = seeds_from_env("FMOV_CORRECTION_SEEDS", 4..=7);
     let corrections: usize = std::env::var("FMOV_CORRECTIONS").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
     let mut passing = vec![0usize; corrections + 1];
     let mut scans = 0;

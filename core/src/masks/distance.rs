@@ -46,6 +46,12 @@ pub fn distance_to(set: &[bool], w: usize, h: usize, outside: bool) -> Vec<f32> 
     d.into_iter().map(|v| v as f32 / 3.0).collect()
 }
 
+/// The 4-neighbours of pixel `i` of a row-major image `w` x `h` (None off the image).
+pub fn neighbours(i: usize, w: usize, h: usize) -> [Option<usize>; 4] {
+    let (x, y) = (i % w, i / w);
+    [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)]
+}
+
 /// The pixels reached from `seeds` through 4-neighbours that `accept` (seeds included only if
 /// accepted), as a membership vector.
 pub fn flood(w: usize, h: usize, seeds: &[usize], mut accept: impl FnMut(usize) -> bool) -> Vec<bool> {
@@ -58,10 +64,7 @@ pub fn flood(w: usize, h: usize, seeds: &[usize], mut accept: impl FnMut(usize) 
         }
     }
     while let Some(i) = stack.pop() {
-        let (x, y) = (i % w, i / w);
-        let neighbours =
-            [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)];
-        for j in neighbours.into_iter().flatten() {
+        for j in neighbours(i, w, h).into_iter().flatten() {
             if !out[j] && accept(j) {
                 out[j] = true;
                 stack.push(j);
@@ -92,14 +95,7 @@ pub fn parts(set: &[bool], w: usize, h: usize) -> (Vec<u32>, Vec<usize>) {
         stack.push(start);
         while let Some(i) = stack.pop() {
             size += 1;
-            let (x, y) = (i % w, i / w);
-            let next = [
-                (x > 0).then(|| i - 1),
-                (x + 1 < w).then(|| i + 1),
-                (y > 0).then(|| i - w),
-                (y + 1 < h).then(|| i + w),
-            ];
-            for j in next.into_iter().flatten() {
+            for j in neighbours(i, w, h).into_iter().flatten() {
                 if set[j] && label[j] == 0 {
                     label[j] = id;
                     stack.push(j);

@@ -161,7 +161,8 @@ pub fn propagation_ranges(
 }
 
 /// Makes `frame` a keyframe with `clicks`, segments it (a correction of its mask when it has one) and
-/// propagates its mask both ways towards the neighbouring keyframes ([`propagation_ranges`]). `progress(done, total)` after each mask; `cancel` checked between frames.
+/// propagates its mask both ways towards the neighbouring keyframes ([`propagation_ranges`]).
+/// `progress(done, total)` after each mask; `cancel` checked between frames.
 pub fn masks_from_clicks(
     scan: &Scan,
     frame: usize,
@@ -217,16 +218,17 @@ pub fn masks_from_clicks(
             let Some(to) = next.take() else { break };
             let to = to?;
             let reference = Reference { image: &image, mask: &mask, clicks };
-            let (m, read) = rayon::join(
+            // The mask already there (read beside the next frame) is compared below.
+            let (m, (read, before)) = rayon::join(
                 || tracker.propagate(&from_img, &from_mask, &to, reference),
-                || range.get(k + 1).map(|&j| scan.load_frame(j)),
+                || (range.get(k + 1).map(|&j| scan.load_frame(j)), scan.load_mask(i)),
             );
             next = read;
             let m = m.map_err(err(i))?;
             // Where the masks already there agree with the correction's for a few frames running,
             // the frames beyond keep theirs: the correction has nothing to change there, and
             // re-tracking them would only add steps of drift.
-            let before = scan.load_mask(i)?.map(|old| Mask::from_grey(&old));
+            let before = before?.map(|old| Mask::from_grey(&old));
             // An empty mask agrees with an empty one, but the tracker may find the object again.
             let agrees = m.area() > 0 && before.is_some_and(|old| old.iou(&m) >= AGREE_IOU);
             agreeing = if agrees { agreeing + 1 } else { 0 };

@@ -217,16 +217,16 @@ impl GraphCutSegmenter {
             // A correction with negative clicks only: the mask is right but for what they land on.
             // That goes (the part of the mask a click lands in when it is not the mask's largest, or
             // else the smooth region and the patch of its colour around the click), and nothing else
-            // changes: cutting again, over
-            // the frame or a band, with models learned from this frame alone put back the fingers
-            // that tracking (the keyframe's colours, the motions) had left out.
+            // changes: cutting again, over the frame or a band, with models learned from this frame
+            // alone put back the fingers that tracking (the keyframe's colours, the motions) had
+            // left out.
             Some(p) if pos.is_empty() => {
                 let trimmed = without_stray_parts_clicked(&p.data, w, h, &neg);
                 let mut marked = marked_smooth_regions(&rgb, w, h, &trimmed, &neg);
                 // And the patch of the click's colour around it, as on a fresh frame (a textured
                 // region has no smooth one).
+                let r = patch_radius(cfg, w, h);
                 for &(x, y) in &neg {
-                    let r = patch_radius(cfg, w, h);
                     for i in similar_patch(&rgb, w, h, (x as usize, y as usize), cfg.negative_patch_colour, r) {
                         marked[i] = true;
                     }
@@ -478,10 +478,7 @@ fn marked_smooth_regions(rgb: &[[u8; 3]], w: usize, h: usize, mask: &[bool], neg
         }
     }
     while let Some(i) = stack.pop() {
-        let (x, y) = (i % w, i / w);
-        let next =
-            [(x > 0).then(|| i - 1), (x + 1 < w).then(|| i + 1), (y > 0).then(|| i - w), (y + 1 < h).then(|| i + w)];
-        for j in next.into_iter().flatten() {
+        for j in super::distance::neighbours(i, w, h).into_iter().flatten() {
             if !region[j] && mask[j] && colour_dist2(rgb[j], rgb[i]) <= STEP * STEP {
                 region[j] = true;
                 stack.push(j);
