@@ -1,7 +1,9 @@
 //! `fmov masks SCAN --frame K --click X,Y [--click X,Y,neg ...]`: segment frame K from clicks and
 //! propagate its mask through the scan (up to the neighbouring corrected keyframes).
+//! `fmov masks SCAN --undo`: put back the masks and keyframes from before the last such run.
 
 use anyhow::{Context, Result, bail};
+use fmov_core::masks::history::undo_last_run;
 use fmov_core::masks::propagate::masks_from_clicks;
 use fmov_core::masks::{Click, Mask};
 use fmov_core::scan::Scan;
@@ -19,8 +21,12 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     frame: usize,
     /// A click in pixels: X,Y on the object, or X,Y,neg on something that is not the object. Repeatable.
-    #[arg(long = "click", required = true)]
+    #[arg(long = "click", required_unless_present = "undo")]
     clicks: Vec<String>,
+    /// Undo the last run instead (one run further back each time): the masks and keyframes from
+    /// before it are put back, and the ones it made are kept in SCAN/masks.undone-<time>/.
+    #[arg(long, conflicts_with_all = ["clicks", "segmenter", "tracker", "keyframe_motion"])]
+    undo: bool,
     /// Print each frame's IoU against the masks in this folder (e.g. ground-truth masks).
     #[arg(long)]
     reference: Option<PathBuf>,
@@ -54,6 +60,11 @@ fn parse_click(s: &str) -> Result<Click> {
 }
 
 pub fn run(args: &Args) -> Result<ExitCode> {
+    if args.undo {
+        undo(&args.scan)?;
+        print_ious(args)?;
+        return Ok(ExitCode::SUCCESS);
+    }
     let clicks: Vec<Click> = args.clicks.iter().map(|c| parse_click(c)).collect::<Result<_>>()?;
     let scan = Scan::open(&args.scan)?;
     let bar = ProgressBar::new(scan.len() as u64);
@@ -88,6 +99,27 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         1000.0 * summary.seconds_per_frame,
         summary.backup.map(|b| format!("; earlier masks backed up in {}", b.display())).unwrap_or_default()
     );
+    print_ious(args)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn undo(scan: &std::path::Path) -> Result<()> {
+    // Opened first so that a folder that is not a scan is refused before anything moves.
+    Scan::open(scan)?;
+    let undone = undo_last_run(scan)?;
+    match &undone.restored {
+        Some(b) => outln!("undone: {} masks put back from {}", undone.masks, b.display()),
+        None => outln!("undone: the first run on this scan; it has no masks now"),
+    }
+    outln!("the masks and keyframes undone are kept in {}", undone.kept_in.display());
+    if undone.keyframes_left {
+        eprintln!("warning: that backup predates keyframe backups, so keyframes.json was left as it was");
+    }
+    Ok(())
+}
+
+/// With `--reference`, each frame's IoU against the reference masks, the mean and the worst.
+fn print_ious(args: &Args) -> Result<()> {
     if let Some(dir) = &args.reference {
         let scan = Scan::open(&args.scan)?;
         let mut ious = Vec::new();
@@ -104,5 +136,5 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         let worst = ious.iter().copied().fold(1.0, f64::min);
         outln!("mean iou {mean:.3}, worst {worst:.3}");
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(())
 }

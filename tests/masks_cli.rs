@@ -39,6 +39,43 @@ fn masks_from_a_click_writes_every_frame_and_backs_up_the_old_ones() {
     assert!(fmov(&["check", path_str(&scan)]).status.success());
 }
 
+/// `--undo` puts back the masks from before the last run (here the rendered ones), keeps the
+/// undone ones, and says when nothing is left to undo.
+#[test]
+fn undo_puts_back_the_masks_from_before_the_run() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scan = dir.path().join("scan");
+    synth_mustard(&scan, &["--frames", "3", "--width", "320", "--height", "240", "--focal", "307"]);
+    let rendered: Vec<Vec<u8>> =
+        (0..3).map(|i| std::fs::read(scan.join(format!("masks/{i:06}.png"))).expect("mask")).collect();
+    // A click on the background beside the object: masks a user would want to undo.
+    let out = fmov(&["masks", path_str(&scan), "--click", "5,5"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let made: Vec<Vec<u8>> =
+        (0..3).map(|i| std::fs::read(scan.join(format!("masks/{i:06}.png"))).expect("mask")).collect();
+    assert_ne!(made, rendered, "the click changed nothing: this tests nothing");
+
+    let out = fmov(&["masks", path_str(&scan), "--undo"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("3 masks put back"), "{}", stdout(&out));
+    for (i, r) in rendered.iter().enumerate() {
+        assert_eq!(&std::fs::read(scan.join(format!("masks/{i:06}.png"))).expect("mask"), r, "frame {i}");
+    }
+    assert!(!scan.join("keyframes.json").exists(), "no keyframes before the click");
+    let undone = std::fs::read_dir(&scan)
+        .expect("list")
+        .filter_map(Result::ok)
+        .find(|e| e.file_name().to_string_lossy().starts_with("masks.undone-"))
+        .expect("the undone masks are kept");
+    assert_eq!(std::fs::read(undone.path().join("000001.png")).expect("kept"), made[1]);
+    assert!(fmov(&["check", path_str(&scan)]).status.success());
+
+    let msg = assert_clean_failure(&fmov(&["masks", path_str(&scan), "--undo"]));
+    assert!(msg.contains("nothing to undo"), "{msg}");
+    let out = fmov(&["masks", path_str(&scan), "--undo", "--click", "5,5"]);
+    assert!(!out.status.success() && stderr(&out).contains("cannot be used with"), "{}", stderr(&out));
+}
+
 #[test]
 fn malformed_clicks_are_refused() {
     let dir = tempfile::tempdir().expect("tempdir");

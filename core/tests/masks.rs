@@ -5,6 +5,7 @@
 mod common;
 
 use common::{copy_tree, first_frames, synthetic_scan};
+use fmov_core::masks::history::undo_last_run;
 use fmov_core::masks::keyframe::segment_keyframe;
 use fmov_core::masks::propagate::{Keyframes, masks_from_clicks};
 use fmov_core::masks::segment::{GraphCutConfig, GraphCutSegmenter, Segmenter};
@@ -189,6 +190,51 @@ fn a_correction_that_changes_nothing_leaves_the_other_frames_alone() {
     for i in 0..16 {
         assert!(after[i] >= before[i] - 0.01, "frame {i}: {:.3} -> {:.3}", before[i], after[i]);
     }
+}
+
+/// Every mask of the scan, by frame (None: no mask).
+fn mask_files(scan: &Scan) -> Vec<Option<Vec<u8>>> {
+    let scan = Scan::open(&scan.root).expect("reopen");
+    scan.frames.iter().map(|f| f.mask.as_ref().map(|p| std::fs::read(p).expect("mask"))).collect()
+}
+
+fn keyframe_list(scan: &Scan) -> Vec<usize> {
+    let keys = Keyframes::read(&Scan::open(&scan.root).expect("reopen")).expect("keyframes");
+    keys.keyframes.iter().map(|k| k.frame).collect()
+}
+
+/// Undo goes back one run at a time, to the masks and keyframes exactly as they were, and keeps
+/// what it replaced; with nothing left to undo it says so.
+#[test]
+fn undo_puts_back_the_masks_of_each_run_in_turn() {
+    let (_dir, scan, truth) = scan_without_masks(8);
+    run(&scan, 0, &user_clicks(&scan, 0, &truth[0], false));
+    let first = mask_files(&scan);
+    // A correction that changes frame 7's mask (a click on the scene beside the object).
+    let (x0, y0, _, _) = truth[7].bounding_box().expect("object");
+    let wrong = Click { x: x0.saturating_sub(30) as f32, y: y0 as f32, positive: true };
+    run(&Scan::open(&scan.root).expect("reopen"), 7, &[wrong]);
+    let second = mask_files(&scan);
+    assert_ne!(first, second, "the correction changed nothing: this tests nothing");
+    assert_eq!(keyframe_list(&scan), vec![0, 7]);
+
+    let undone = undo_last_run(&scan.root).expect("undo the correction");
+    assert_eq!(mask_files(&scan), first, "the first run's masks, byte for byte");
+    assert_eq!(keyframe_list(&scan), vec![0]);
+    assert_eq!(undone.masks, 8);
+    assert!(undone.restored.as_ref().is_some_and(|b| !b.exists()), "the snapshot is consumed");
+    let kept = Scan::open(&scan.root).expect("reopen").frames.iter().map(|f| f.stem.clone()).collect::<Vec<_>>();
+    let kept: Vec<Option<Vec<u8>>> =
+        kept.iter().map(|stem| std::fs::read(undone.kept_in.join(format!("{stem}.png"))).ok()).collect();
+    assert_eq!(kept, second, "the undone masks are kept");
+    assert!(undone.kept_in.join("keyframes.json").is_file());
+
+    let undone = undo_last_run(&scan.root).expect("undo the first run");
+    assert_eq!(undone.restored, None);
+    assert!(mask_files(&scan).iter().all(Option::is_none), "no masks before the first click");
+    assert!(keyframe_list(&scan).is_empty());
+    let err = undo_last_run(&scan.root).expect_err("nothing left");
+    assert!(err.to_string().contains("nothing to undo"), "{err}");
 }
 
 #[test]

@@ -404,12 +404,29 @@ impl StudioApp {
         self.run_masks(clicks);
     }
 
-    /// Removes the current frame's last click and re-runs (nothing happens without one).
-    pub fn undo_click(&mut self) {
-        let mut clicks = self.frame_clicks();
-        if clicks.pop().is_some() && !clicks.is_empty() {
-            self.run_masks(clicks);
+    /// Undoes the last mask run (a click on any frame, or `fmov masks`): the masks and keyframes from
+    /// before it come back, and the undone ones are kept in the scan's `masks.undone-*` folder.
+    pub fn undo_masks(&mut self) {
+        let Ok(scan) = &self.scan else { return };
+        if self.job.is_some() {
+            self.log.push("busy: wait for the running job or cancel it".into());
+            return;
         }
+        let line = match fmov_core::masks::history::undo_last_run(&scan.root) {
+            Ok(u) => match u.restored {
+                Some(_) => format!(
+                    "undone: the {} masks from before the last click are back (the undone ones are in {})",
+                    u.masks,
+                    u.kept_in.display()
+                ),
+                None => {
+                    format!("undone: the first click; no masks now (the undone ones are in {})", u.kept_in.display())
+                }
+            },
+            Err(e) => format!("nothing undone: {e}"),
+        };
+        self.log.push(line);
+        self.reload_scan();
     }
 
     fn frame_clicks(&self) -> Vec<Click> {
@@ -872,7 +889,7 @@ impl StudioApp {
             }
         }
         if ui.input(|i| i.modifiers.command && i.key_pressed(egui::Key::Z)) {
-            self.undo_click();
+            self.undo_masks();
         }
     }
 

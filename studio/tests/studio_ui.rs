@@ -88,6 +88,34 @@ fn object_centre() -> (f32, f32) {
     (sx / n, sy / n)
 }
 
+/// A left click on the frame view at image pixel (x, y) of the demo's 480 x 360 frames (the frame is
+/// fitted and centred in the view).
+fn click_frame_at(h: &mut Harness<'_, StudioApp>, x: f32, y: f32) {
+    let view = h.get_by_label("frame view").rect();
+    let scale = (view.width() / 480.0).min(view.height() / 360.0);
+    let pos = view.center() + (egui::vec2(x, y) - egui::vec2(240.0, 180.0)) * scale;
+    h.hover_at(pos);
+    for pressed in [true, false] {
+        h.event(egui::Event::PointerButton {
+            pos,
+            button: egui::PointerButton::Primary,
+            pressed,
+            modifiers: Default::default(),
+        });
+    }
+}
+
+/// The scan's mask files by name, with their bytes.
+fn masks_of(scan: &Path) -> Vec<(std::ffi::OsString, Vec<u8>)> {
+    let Ok(entries) = std::fs::read_dir(scan.join("masks")) else { return Vec::new() };
+    let mut masks: Vec<_> = entries
+        .map(|e| e.expect("entry").path())
+        .map(|p| (p.file_name().expect("name").to_owned(), std::fs::read(&p).expect("mask")))
+        .collect();
+    masks.sort();
+    masks
+}
+
 /// With `FMOV_STUDIO_SCREENS=DIR`, saves the current screen as DIR/NAME.png (for the README; the
 /// screens after a reconstruction hold timings, so they are not compared as snapshots).
 fn save_screen(h: &mut Harness<'_, StudioApp>, name: &str) {
@@ -107,24 +135,8 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     h.snapshot("opened_without_masks");
 
     // A left click on the object in the frame view seeds the mask; the tracker carries it through.
-    // The frame is fitted and centred in the view.
-    let view = h.get_by_label("frame view").rect();
     let (cx, cy) = object_centre();
-    let scale = (view.width() / 480.0).min(view.height() / 360.0);
-    let pos = view.center() + (egui::vec2(cx, cy) - egui::vec2(240.0, 180.0)) * scale;
-    h.hover_at(pos);
-    h.event(egui::Event::PointerButton {
-        pos,
-        button: egui::PointerButton::Primary,
-        pressed: true,
-        modifiers: Default::default(),
-    });
-    h.event(egui::Event::PointerButton {
-        pos,
-        button: egui::PointerButton::Primary,
-        pressed: false,
-        modifiers: Default::default(),
-    });
+    click_frame_at(&mut h, cx, cy);
     wait_idle(&mut h, Duration::from_secs(120));
     assert!(h.state().log().iter().any(|l| l.contains("masks written")), "{:?}", h.state().log());
     let masks = std::fs::read_dir(scan.join("masks")).expect("masks").count();
@@ -222,6 +234,37 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
     assert_eq!(reopened.cameras_in_view(), 60);
     let again = reopened.result().and_then(|r| r.metrics.as_ref()).expect("the reopened result keeps its metrics");
     assert_eq!(again.auc_ate, scored_auc);
+}
+
+/// Ctrl+Z undoes the last click's masks, whichever frame it was on, back to the first click.
+#[test]
+fn ctrl_z_undoes_the_last_click() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let scan = demo_copy(tmp.path(), false);
+    let mut h = harness(scan.clone());
+    h.run();
+    let (cx, cy) = object_centre();
+    click_frame_at(&mut h, cx, cy);
+    wait_idle(&mut h, Duration::from_secs(120));
+    let seeded = masks_of(&scan);
+    assert_eq!(seeded.len(), 60, "{:?}", h.state().log());
+    // A second click, on the scene in a corner: masks the user wants back as they were.
+    click_frame_at(&mut h, 12.0, 12.0);
+    wait_idle(&mut h, Duration::from_secs(120));
+    assert_ne!(masks_of(&scan), seeded, "the second click changed nothing: this tests nothing");
+
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run();
+    assert_eq!(masks_of(&scan), seeded, "the first click's masks are back; log: {:?}", h.state().log());
+    assert!(h.state().log().iter().any(|l| l.starts_with("undone")), "{:?}", h.state().log());
+    save_screen(&mut h, "undone");
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run();
+    assert!(masks_of(&scan).is_empty(), "no masks before the first click");
+    assert!(!scan.join("keyframes.json").exists());
+    h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
+    h.run();
+    assert!(h.state().log().last().is_some_and(|l| l.contains("nothing to undo")), "{:?}", h.state().log());
 }
 
 #[test]

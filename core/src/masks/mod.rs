@@ -3,6 +3,7 @@
 
 pub mod distance;
 pub mod gmm;
+pub mod history;
 pub mod keyframe;
 pub mod maxflow;
 pub mod motion;

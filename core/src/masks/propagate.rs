@@ -2,9 +2,9 @@
 //! `SCAN/keyframes.json`), is segmented, and its mask is propagated forwards and backwards towards the
 //! neighbouring keyframes, whose masks (the user's corrections) are never overwritten: over the
 //! frames nearer to it than to them, and in a correction only until its masks agree with those
-//! already there ([`propagation_ranges`]). Earlier masks are copied to
-//! `SCAN/masks.backup-<unix time>/` first; each mask is written as soon as it is made, so a killed run
-//! keeps what it did.
+//! already there ([`propagation_ranges`]). Earlier masks and keyframes are copied to
+//! `SCAN/masks.backup-<unix time>/` first (which [`super::history::undo_last_run`] puts back); each
+//! mask is written as soon as it is made, so a killed run keeps what it did.
 
 use super::segment::Segmenter;
 use super::track::{MaskTracker, Reference};
@@ -34,8 +34,10 @@ pub enum PropagateError {
     Keyframes { path: PathBuf, reason: String },
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
-    #[error("cancelled; the masks already written are kept (earlier ones are in {})", backup.display())]
+    #[error("cancelled; the masks already written are kept (the earlier ones are in {}; `fmov masks SCAN --undo` puts them back)", backup.display())]
     Cancelled { backup: PathBuf },
+    #[error("{}: nothing to undo (no masks.backup-* folder and no keyframes.json: no clicks made these masks)", root.display())]
+    NothingToUndo { root: PathBuf },
     #[error(transparent)]
     Scan(#[from] crate::scan::ScanError),
 }
@@ -96,26 +98,6 @@ pub struct MasksSummary {
     pub written: Vec<usize>,
     pub backup: Option<PathBuf>,
     pub seconds_per_frame: f64,
-}
-
-fn backup_masks(scan: &Scan) -> Result<Option<PathBuf>, PropagateError> {
-    let src = scan.root.join("masks");
-    if !src.is_dir() || scan.mask_count() == 0 {
-        return Ok(None);
-    }
-    let stamp = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-    let mut dst = scan.root.join(format!("masks.backup-{stamp}"));
-    let mut n = 1;
-    while dst.exists() {
-        dst = scan.root.join(format!("masks.backup-{stamp}-{n}"));
-        n += 1;
-    }
-    std::fs::create_dir_all(&dst).map_err(|source| PropagateError::Io { path: dst.clone(), source })?;
-    for f in scan.frames.iter().filter_map(|f| f.mask.as_ref()) {
-        let name = f.file_name().map(PathBuf::from).unwrap_or_default();
-        std::fs::copy(f, dst.join(name)).map_err(|source| PropagateError::Io { path: f.clone(), source })?;
-    }
-    Ok(Some(dst))
 }
 
 fn write_mask(scan: &Scan, i: usize, mask: &Mask) -> Result<(), PropagateError> {
@@ -181,7 +163,7 @@ pub fn masks_from_clicks(
         let stem = scan.frames[i].stem.clone();
         move |source: MaskError| PropagateError::Mask { frame: i, stem, source }
     };
-    let backup = backup_masks(scan)?;
+    let backup = super::history::back_up(scan, &keyframes)?;
     let t0 = std::time::Instant::now();
     // A correction starts from the frame's current mask; the first click from nothing.
     let image = scan.load_frame(frame)?;
