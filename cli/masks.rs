@@ -25,7 +25,7 @@ pub struct Args {
     clicks: Vec<String>,
     /// Undo the last run instead (one run further back each time): the masks and keyframes from
     /// before it are put back, and the ones it made are kept in SCAN/masks.undone-<time>/.
-    #[arg(long, conflicts_with_all = ["clicks", "segmenter", "tracker", "keyframe_motion"])]
+    #[arg(long, conflicts_with_all = ["clicks", "frame", "segmenter", "tracker", "keyframe_motion"])]
     undo: bool,
     /// Print each frame's IoU against the masks in this folder (e.g. ground-truth masks).
     #[arg(long)]
