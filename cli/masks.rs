@@ -90,6 +90,9 @@ pub fn run(args: &Args) -> Result<ExitCode> {
         &cancel,
     )?;
     bar.finish_and_clear();
+    if summary.kept_keyframe {
+        outln!("frame {}: the same clicks as its keyframe's, so its mask was kept (--undo goes back)", args.frame);
+    }
     outln!(
         "{} masks written to {} by {} + {} ({:.0} ms per frame){}",
         summary.written.len(),

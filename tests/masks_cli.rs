@@ -37,6 +37,12 @@ fn masks_from_a_click_writes_every_frame_and_backs_up_the_old_ones() {
     assert_eq!(keys["keyframes"][0]["frame"], 0);
     // The scan is still valid with the new masks.
     assert!(fmov(&["check", path_str(&scan)]).status.success());
+    // The same command again (as after a Ctrl-C) keeps the keyframe's mask and says so.
+    let keyframe = std::fs::read(scan.join("masks/000000.png")).expect("mask");
+    let out = fmov(&["masks", path_str(&scan), "--frame", "0", "--click", &click]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("the same clicks as its keyframe's"), "{}", stdout(&out));
+    assert_eq!(std::fs::read(scan.join("masks/000000.png")).expect("mask"), keyframe);
 }
 
 /// `--undo` puts back the masks from before the last run (here the rendered ones), keeps the

@@ -192,6 +192,28 @@ fn a_correction_that_changes_nothing_leaves_the_other_frames_alone() {
     }
 }
 
+/// A run cut short (here: its last masks deleted, as a Ctrl-C or a corrupt frame leaves it) and
+/// started again with the same click makes the masks it did not reach (agreeing with the masks
+/// already there stops a correction only where no frame beyond lacks one) and keeps the keyframe's
+/// mask (cut again as a correction of itself, this one went from 0.805 to 0.487).
+#[test]
+fn a_run_started_again_after_it_was_cut_short_makes_the_missing_masks() {
+    let (_dir, scan, truth) = scan_without_masks(10);
+    let clicks = user_clicks(&scan, 0, &truth[0], false);
+    run(&scan, 0, &clicks);
+    let keyframe_mask = std::fs::read(scan.root.join("masks/000000.png")).expect("mask");
+    for f in &Scan::open(&scan.root).expect("reopen").frames[6..] {
+        std::fs::remove_file(f.mask.as_ref().expect("mask")).expect("remove");
+    }
+    run(&Scan::open(&scan.root).expect("reopen"), 0, &clicks);
+    let after = ious(&scan, &truth);
+    println!("{after:?}");
+    assert!(mask_files(&scan).iter().all(Option::is_some), "every frame has a mask again");
+    assert!(after[6..].iter().all(|&iou| iou >= 0.8), "{after:?}");
+    let again = std::fs::read(scan.root.join("masks/000000.png")).expect("mask");
+    assert!(again == keyframe_mask, "the same clicks again keep the keyframe's mask");
+}
+
 /// Every mask of the scan, by frame (None: no mask).
 fn mask_files(scan: &Scan) -> Vec<Option<Vec<u8>>> {
     let scan = Scan::open(&scan.root).expect("reopen");

@@ -46,6 +46,10 @@ pub enum PropagateError {
 pub struct Keyframe {
     pub frame: usize,
     pub clicks: Vec<Click>,
+    /// The segmenter that cut the frame from the clicks ([`Segmenter::name`]); absent in files
+    /// written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub segmenter: Option<String>,
 }
 
 /// The user's corrections: frames whose masks came from clicks.
@@ -98,6 +102,8 @@ pub struct MasksSummary {
     pub written: Vec<usize>,
     pub backup: Option<PathBuf>,
     pub seconds_per_frame: f64,
+    /// The clicks were the keyframe's already (a run started again): its mask was kept, not cut again.
+    pub kept_keyframe: bool,
 }
 
 fn write_mask(scan: &Scan, i: usize, mask: &Mask) -> Result<(), PropagateError> {
@@ -173,11 +179,27 @@ pub fn masks_from_clicks(
         Some(k) if previous.is_none() && segmenter.weighs_evidence() => Some(scan.load_frame(k)?),
         _ => None,
     };
-    let mask = super::keyframe::segment_keyframe(segmenter, &image, clicks, previous.as_ref(), neighbour.as_ref())
-        .map_err(err(frame))?;
-    write_mask(scan, frame, &mask)?;
+    // The same clicks again, with the same segmenter, on the mask they made: a run started again
+    // (after a Ctrl-C or a corrupt frame). The keyframe keeps its mask; cut again as a correction
+    // of itself it could only come out different (the seed-5 can's first frame: 0.805 -> 0.487).
+    let segmenter_name = segmenter.name();
+    let repeated = keyframes
+        .keyframes
+        .iter()
+        .any(|k| k.frame == frame && k.clicks == clicks && k.segmenter.as_deref() == Some(segmenter_name.as_str()));
+    let kept_keyframe = repeated && previous.is_some();
+    let mask = match previous {
+        Some(mask) if repeated => mask,
+        previous => {
+            let mask =
+                super::keyframe::segment_keyframe(segmenter, &image, clicks, previous.as_ref(), neighbour.as_ref())
+                    .map_err(err(frame))?;
+            write_mask(scan, frame, &mask)?;
+            mask
+        }
+    };
     keyframes.keyframes.retain(|k| k.frame != frame);
-    keyframes.keyframes.push(Keyframe { frame, clicks: clicks.to_vec() });
+    keyframes.keyframes.push(Keyframe { frame, clicks: clicks.to_vec(), segmenter: Some(segmenter_name) });
     keyframes.keyframes.sort_by_key(|k| k.frame);
     keyframes.write(&scan.root)?;
     let next_key = keyframes.keyframes.iter().map(|k| k.frame).find(|&k| k > frame);
@@ -189,6 +211,9 @@ pub fn masks_from_clicks(
     for range in [ahead, behind] {
         let (mut from_img, mut from_mask) = (image.clone(), mask.clone());
         let mut agreeing = 0;
+        // Agreement stops the propagation only once no frame beyond lacks a mask: a run cut short (a
+        // corrupt frame, a Ctrl-C) and started again goes on to the frames it did not reach.
+        let last_missing = range.iter().rposition(|&i| scan.frames[i].mask.is_none());
         // The next frame is read on the other thread while this one is tracked.
         let mut next = range.first().map(|&i| scan.load_frame(i));
         for (k, &i) in range.iter().enumerate() {
@@ -217,7 +242,7 @@ pub fn masks_from_clicks(
             write_mask(scan, i, &m)?;
             written.push(i);
             progress(written.len(), total);
-            if agreeing >= AGREE_FRAMES {
+            if agreeing >= AGREE_FRAMES && last_missing.is_none_or(|last| last < k) {
                 break;
             }
             (from_img, from_mask) = (to, m);
@@ -225,7 +250,7 @@ pub fn masks_from_clicks(
     }
     progress(total, total);
     let seconds_per_frame = t0.elapsed().as_secs_f64() / written.len() as f64;
-    Ok(MasksSummary { written, backup, seconds_per_frame })
+    Ok(MasksSummary { written, backup, seconds_per_frame, kept_keyframe })
 }
 
 #[cfg(test)]
