@@ -11,7 +11,9 @@ use thiserror::Error;
 pub enum DataError {
     #[error("{}: the scan has no masks; make them with `fmov masks` (or the studio) first", path.display())]
     NoMasks { path: std::path::PathBuf },
-    #[error("frame {frame} ({stem}) has no mask; every frame needs one (an empty mask marks an invisible object)")]
+    #[error(
+        "frame {frame} ({stem}) has no mask; every frame needs one (an empty mask marks an invisible object); a `fmov masks` run cut short finishes when run again with the same clicks"
+    )]
     MissingMask { frame: usize, stem: String },
     #[error("every mask is empty: the object is not visible in any frame")]
     NothingVisible,
