@@ -7,7 +7,7 @@ mod common;
 use common::{copy_tree, first_frames, synthetic_scan};
 use fmov_core::masks::history::undo_last_run;
 use fmov_core::masks::keyframe::segment_keyframe;
-use fmov_core::masks::propagate::{Keyframes, masks_from_clicks};
+use fmov_core::masks::propagate::{Keyframes, MasksSummary, masks_from_clicks};
 use fmov_core::masks::segment::{GraphCutConfig, GraphCutSegmenter, Segmenter};
 use fmov_core::masks::track::BuiltinTracker;
 use fmov_core::masks::{Click, Mask};
@@ -89,7 +89,7 @@ fn ious(scan: &Scan, truth: &[Mask]) -> Vec<f64> {
         .collect()
 }
 
-fn run(scan: &Scan, frame: usize, clicks: &[Click]) {
+fn run(scan: &Scan, frame: usize, clicks: &[Click]) -> MasksSummary {
     masks_from_clicks(
         scan,
         frame,
@@ -99,7 +99,7 @@ fn run(scan: &Scan, frame: usize, clicks: &[Click]) {
         &mut |_, _| {},
         &AtomicBool::new(false),
     )
-    .expect("masks");
+    .expect("masks")
 }
 
 #[test]
@@ -174,16 +174,7 @@ fn a_correction_that_changes_nothing_leaves_the_other_frames_alone() {
     let (x0, y0, _, _) = truth[15].bounding_box().expect("object");
     let scene = Click { x: x0.saturating_sub(40) as f32, y: y0 as f32, positive: false };
     let scan = Scan::open(&scan.root).expect("reopen");
-    let summary = masks_from_clicks(
-        &scan,
-        15,
-        &[scene],
-        &segmenter(),
-        &BuiltinTracker::default(),
-        &mut |_, _| {},
-        &AtomicBool::new(false),
-    )
-    .expect("masks");
+    let summary = run(&scan, 15, &[scene]);
     let after = ious(&scan, &truth);
     println!("written {:?}\nbefore {before:?}\nafter {after:?}", summary.written);
     assert!(summary.written.len() <= 4, "frames re-made: {:?}", summary.written);
@@ -318,16 +309,7 @@ fn shared_scans_iou_table() {
         std::fs::remove_dir_all(source.root.join("masks")).expect("remove masks");
         let scan = Scan::open(dir.path()).expect("reopen");
         let clicks = user_clicks(&scan, 0, &truth[0], false);
-        let summary = masks_from_clicks(
-            &scan,
-            0,
-            &clicks,
-            &segmenter(),
-            &BuiltinTracker::default(),
-            &mut |_, _| {},
-            &AtomicBool::new(false),
-        )
-        .expect("masks");
+        let summary = run(&scan, 0, &clicks);
         let iou = ious(&scan, &truth);
         let mean = iou.iter().sum::<f64>() / iou.len() as f64;
         let worst = iou.iter().copied().fold(1.0, f64::min);
