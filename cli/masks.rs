@@ -1,9 +1,10 @@
 //! `fmov masks SCAN --frame K --click X,Y [--click X,Y,neg ...]`: segment frame K from clicks and
 //! propagate its mask through the scan (up to the neighbouring corrected keyframes).
-//! `fmov masks SCAN --undo`: put back the masks and keyframes from before the last such run.
+//! `fmov masks SCAN --undo`: put back the masks and keyframes from before the last such run;
+//! `fmov masks SCAN --redo`: take the last undo back.
 
 use anyhow::{Context, Result, bail};
-use fmov_core::masks::history::undo_last_run;
+use fmov_core::masks::history::{redo_last_undo, undo_last_run};
 use fmov_core::masks::propagate::masks_from_clicks;
 use fmov_core::masks::{Click, Mask};
 use fmov_core::scan::Scan;
@@ -21,12 +22,16 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     frame: usize,
     /// A click in pixels: X,Y on the object, or X,Y,neg on something that is not the object. Repeatable.
-    #[arg(long = "click", required_unless_present = "undo")]
+    #[arg(long = "click", required_unless_present_any = ["undo", "redo"])]
     clicks: Vec<String>,
     /// Undo the last run instead (one run further back each time): the masks and keyframes from
     /// before it are put back, and the ones it made are kept in SCAN/masks.undone-<time>/.
     #[arg(long, conflicts_with_all = ["clicks", "frame", "segmenter", "tracker", "keyframe_motion"])]
     undo: bool,
+    /// Redo the last undo (until a new run): its masks and keyframes come back, and the ones they
+    /// replace become the newest backup, which --undo puts back.
+    #[arg(long, conflicts_with_all = ["undo", "clicks", "frame", "segmenter", "tracker", "keyframe_motion"])]
+    redo: bool,
     /// Print each frame's IoU against the masks in this folder (e.g. ground-truth masks).
     #[arg(long)]
     reference: Option<PathBuf>,
@@ -62,6 +67,11 @@ fn parse_click(s: &str) -> Result<Click> {
 pub fn run(args: &Args) -> Result<ExitCode> {
     if args.undo {
         undo(&args.scan)?;
+        print_ious(args)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    if args.redo {
+        redo(&args.scan)?;
         print_ious(args)?;
         return Ok(ExitCode::SUCCESS);
     }
@@ -117,6 +127,16 @@ fn undo(scan: &std::path::Path) -> Result<()> {
     outln!("the masks and keyframes undone are kept in {}", undone.kept_in.display());
     if undone.keyframes_left {
         eprintln!("warning: that backup predates keyframe backups, so keyframes.json was left as it was");
+    }
+    Ok(())
+}
+
+fn redo(scan: &std::path::Path) -> Result<()> {
+    Scan::open(scan)?;
+    let redone = redo_last_undo(scan)?;
+    outln!("redone: {} masks put back from {}", redone.masks, redone.restored.display());
+    if let Some(k) = &redone.kept_in {
+        outln!("the masks and keyframes they replace are kept in {} (--undo puts them back)", k.display());
     }
     Ok(())
 }

@@ -48,7 +48,7 @@ fn masks_from_a_click_writes_every_frame_and_backs_up_the_old_ones() {
 /// `--undo` puts back the masks from before the last run (here the rendered ones), keeps the
 /// undone ones, and says when nothing is left to undo.
 #[test]
-fn undo_puts_back_the_masks_from_before_the_run() {
+fn undo_puts_back_the_masks_from_before_the_run_and_redo_takes_it_back() {
     let dir = tempfile::tempdir().expect("tempdir");
     let scan = dir.path().join("scan");
     synth_mustard(&scan, &["--frames", "3", "--width", "320", "--height", "240", "--focal", "307"]);
@@ -80,6 +80,20 @@ fn undo_puts_back_the_masks_from_before_the_run() {
     assert!(msg.contains("nothing to undo"), "{msg}");
     let out = fmov(&["masks", path_str(&scan), "--undo", "--click", "5,5"]);
     assert!(!out.status.success() && stderr(&out).contains("cannot be used with"), "{}", stderr(&out));
+
+    // --redo takes the undo back: the click's masks and keyframe again, then nothing left to redo.
+    let out = fmov(&["masks", path_str(&scan), "--redo"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("redone: 3 masks"), "{}", stdout(&out));
+    for (i, m) in made.iter().enumerate() {
+        assert_eq!(&std::fs::read(scan.join(format!("masks/{i:06}.png"))).expect("mask"), m, "frame {i}");
+    }
+    assert!(scan.join("keyframes.json").is_file());
+    let msg = assert_clean_failure(&fmov(&["masks", path_str(&scan), "--redo"]));
+    assert!(msg.contains("nothing to redo"), "{msg}");
+    let out = fmov(&["masks", path_str(&scan), "--undo"]);
+    assert!(out.status.success() && stdout(&out).contains("3 masks put back"), "{}", stdout(&out));
+    assert_eq!(std::fs::read(scan.join("masks/000001.png")).expect("mask"), rendered[1]);
 }
 
 #[test]

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{copy_tree, first_frames, synthetic_scan};
-use fmov_core::masks::history::undo_last_run;
+use fmov_core::masks::history::{redo_last_undo, undo_last_run};
 use fmov_core::masks::keyframe::segment_keyframe;
 use fmov_core::masks::propagate::{Keyframes, MasksSummary, masks_from_clicks};
 use fmov_core::masks::segment::{GraphCutConfig, GraphCutSegmenter, Segmenter};
@@ -219,7 +219,7 @@ fn keyframe_list(scan: &Scan) -> Vec<usize> {
 /// Undo goes back one run at a time, to the masks and keyframes exactly as they were, and keeps
 /// what it replaced; with nothing left to undo it says so.
 #[test]
-fn undo_puts_back_the_masks_of_each_run_in_turn() {
+fn undo_puts_back_the_masks_of_each_run_in_turn_and_redo_takes_it_back() {
     let (_dir, scan, truth) = scan_without_masks(8);
     run(&scan, 0, &user_clicks(&scan, 0, &truth[0], false));
     let first = mask_files(&scan);
@@ -248,6 +248,30 @@ fn undo_puts_back_the_masks_of_each_run_in_turn() {
     assert!(keyframe_list(&scan).is_empty());
     let err = undo_last_run(&scan.root).expect_err("nothing left");
     assert!(err.to_string().contains("nothing to undo"), "{err}");
+
+    // Redo walks the same chain forward, byte for byte, and undo goes back along it again.
+    redo_last_undo(&scan.root).expect("redo the first run");
+    assert_eq!((mask_files(&scan), keyframe_list(&scan)), (first.clone(), vec![0]));
+    let redone = redo_last_undo(&scan.root).expect("redo the correction");
+    assert_eq!((mask_files(&scan), keyframe_list(&scan)), (second.clone(), vec![0, 7]));
+    assert!(redone.kept_in.is_some_and(|k| k.is_dir()));
+    let err = redo_last_undo(&scan.root).expect_err("nothing left to redo");
+    assert!(err.to_string().contains("nothing to redo"), "{err}");
+    undo_last_run(&scan.root).expect("undo the correction again");
+    assert_eq!((mask_files(&scan), keyframe_list(&scan)), (first.clone(), vec![0]));
+
+    // A new run ends the chain: the correction cannot be redone over it, and is kept aside.
+    run(&Scan::open(&scan.root).expect("reopen"), 3, &[wrong]);
+    let err = redo_last_undo(&scan.root).expect_err("the chain ended");
+    assert!(err.to_string().contains("nothing to redo"), "{err}");
+    let dropped = std::fs::read_dir(&scan.root)
+        .expect("scan folder")
+        .filter_map(Result::ok)
+        .filter(|e| e.file_name().to_string_lossy().starts_with("masks.dropped-"))
+        .count();
+    assert_eq!(dropped, 1);
+    undo_last_run(&scan.root).expect("undo the new run");
+    assert_eq!(mask_files(&scan), first);
 }
 
 #[test]

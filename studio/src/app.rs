@@ -429,6 +429,22 @@ impl StudioApp {
         self.reload_scan();
     }
 
+    /// Redoes the last undo (until the next click): its masks and keyframes come back, and the ones
+    /// they replace become the newest backup, which the next undo puts back.
+    pub fn redo_masks(&mut self) {
+        let Ok(scan) = &self.scan else { return };
+        if self.job.is_some() {
+            self.log.push("busy: wait for the running job or cancel it".into());
+            return;
+        }
+        let line = match fmov_core::masks::history::redo_last_undo(&scan.root) {
+            Ok(r) => format!("redone: the {} masks of the click undone last are back", r.masks),
+            Err(e) => format!("nothing redone: {e}"),
+        };
+        self.log.push(line);
+        self.reload_scan();
+    }
+
     fn frame_clicks(&self) -> Vec<Click> {
         self.keyframes.keyframes.iter().find(|k| k.frame == self.frame).map(|k| k.clicks.clone()).unwrap_or_default()
     }
@@ -665,7 +681,7 @@ impl StudioApp {
                         self.zoom = 1.0;
                     }
                     if self.tab == Tab::Frame {
-                        ui.weak("left click: object · right click: not object · Ctrl+Z: undo · scroll: zoom · middle drag: pan");
+                        ui.weak("left click: object · right click: not object · Ctrl+Z: undo · Ctrl+Shift+Z: redo · scroll: zoom · middle drag: pan");
                     }
                 });
                 match (&self.tab, &self.scene, &self.capture_preview) {
@@ -888,8 +904,14 @@ impl StudioApp {
                 self.click(p.x, p.y, false);
             }
         }
-        if ui.input(|i| i.modifiers.command && i.key_pressed(egui::Key::Z)) {
+        let (undo, redo) = ui.input(|i| {
+            let z = i.modifiers.command && i.key_pressed(egui::Key::Z);
+            (z && !i.modifiers.shift, (z && i.modifiers.shift) || (i.modifiers.command && i.key_pressed(egui::Key::Y)))
+        });
+        if undo {
             self.undo_masks();
+        } else if redo {
+            self.redo_masks();
         }
     }
 

@@ -238,7 +238,7 @@ fn a_user_seeds_a_mask_reconstructs_and_exports() {
 
 /// Ctrl+Z undoes the last click's masks, whichever frame it was on, back to the first click.
 #[test]
-fn ctrl_z_undoes_the_last_click() {
+fn ctrl_z_undoes_the_last_click_and_ctrl_shift_z_redoes_it() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let scan = demo_copy(tmp.path(), false);
     let mut h = harness(scan.clone());
@@ -251,7 +251,8 @@ fn ctrl_z_undoes_the_last_click() {
     // A second click, on the scene in a corner: masks the user wants back as they were.
     click_frame_at(&mut h, 12.0, 12.0);
     wait_idle(&mut h, Duration::from_secs(120));
-    assert_ne!(masks_of(&scan), seeded, "the second click changed nothing: this tests nothing");
+    let second = masks_of(&scan);
+    assert_ne!(second, seeded, "the second click changed nothing: this tests nothing");
 
     h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
     h.run();
@@ -265,6 +266,19 @@ fn ctrl_z_undoes_the_last_click() {
     h.key_press_modifiers(egui::Modifiers::COMMAND, egui::Key::Z);
     h.run();
     assert!(h.state().log().last().is_some_and(|l| l.contains("nothing to undo")), "{:?}", h.state().log());
+
+    // Ctrl+Shift+Z walks the same chain forward: the first click's masks, then the second's.
+    let redo = egui::Modifiers::COMMAND | egui::Modifiers::SHIFT;
+    h.key_press_modifiers(redo, egui::Key::Z);
+    h.run();
+    assert_eq!(masks_of(&scan), seeded, "redo brings the first click's masks back; log: {:?}", h.state().log());
+    h.key_press_modifiers(redo, egui::Key::Z);
+    h.run();
+    assert_eq!(masks_of(&scan), second, "redo brings the second click's masks back");
+    h.key_press_modifiers(redo, egui::Key::Z);
+    h.run();
+    assert!(h.state().log().last().is_some_and(|l| l.contains("nothing to redo")), "{:?}", h.state().log());
+    assert_eq!(masks_of(&scan), second);
 }
 
 #[test]

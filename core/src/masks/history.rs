@@ -4,7 +4,9 @@
 //! puts the newest snapshot back, and moves what it replaces to `SCAN/masks.undone-<unix time>[-n]/`
 //! in the same form, so an undo loses nothing either. Undoing again goes one run further back; the
 //! first run on a scan without masks has no snapshot (there was nothing), and undoing it leaves the
-//! scan without masks or keyframes.
+//! scan without masks or keyframes. [`redo_last_undo`] takes the newest `masks.undone-*` back, making
+//! what it replaces the newest snapshot again, so undo and redo walk the same chain. A new run ends
+//! the chain, as in any editor: its undone folders become `SCAN/masks.dropped-*/` (kept, not redone).
 
 use super::propagate::{KEYFRAMES_FILE, Keyframes, PropagateError};
 use crate::scan::Scan;
@@ -12,6 +14,7 @@ use std::path::{Path, PathBuf};
 
 pub const BACKUP_PREFIX: &str = "masks.backup-";
 pub const UNDONE_PREFIX: &str = "masks.undone-";
+pub const DROPPED_PREFIX: &str = "masks.dropped-";
 
 /// What an undo did.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -45,8 +48,12 @@ fn fresh_folder(root: &Path, prefix: &str) -> PathBuf {
 }
 
 /// Copies the scan's masks and `keyframes` (the state before a run) into a new snapshot; none when
-/// there is neither.
+/// there is neither. A run ends the redo chain: the undone folders are renamed `masks.dropped-*`.
 pub(super) fn back_up(scan: &Scan, keyframes: &Keyframes) -> Result<Option<PathBuf>, PropagateError> {
+    while let Some(undone) = newest(&scan.root, UNDONE_PREFIX)? {
+        let dropped = fresh_folder(&scan.root, DROPPED_PREFIX);
+        std::fs::rename(&undone, &dropped).map_err(io(&undone))?;
+    }
     if scan.mask_count() == 0 && keyframes.keyframes.is_empty() {
         return Ok(None);
     }
@@ -60,24 +67,85 @@ pub(super) fn back_up(scan: &Scan, keyframes: &Keyframes) -> Result<Option<PathB
     Ok(Some(dst))
 }
 
-/// The order snapshots were made in, from a folder name: (unix time, n).
-fn snapshot_order(name: &str) -> Option<(u64, u64)> {
-    let rest = name.strip_prefix(BACKUP_PREFIX)?;
+/// The order folders of one kind were made in, from a folder name `<prefix><unix time>[-n]`: (unix
+/// time, n).
+fn folder_order(name: &str, prefix: &str) -> Option<(u64, u64)> {
+    let rest = name.strip_prefix(prefix)?;
     let (stamp, n) = rest.split_once('-').unwrap_or((rest, "0"));
     Some((stamp.parse().ok()?, n.parse().ok()?))
 }
 
-/// The newest snapshot in `root`, if any.
-pub fn newest_backup(root: &Path) -> Result<Option<PathBuf>, PropagateError> {
+/// The newest `<prefix>*` folder in `root`, if any.
+fn newest(root: &Path, prefix: &str) -> Result<Option<PathBuf>, PropagateError> {
     let mut newest: Option<((u64, u64), PathBuf)> = None;
     for entry in std::fs::read_dir(root).map_err(io(root))? {
         let entry = entry.map_err(io(root))?;
-        let Some(order) = entry.file_name().to_str().and_then(snapshot_order) else { continue };
+        let Some(order) = entry.file_name().to_str().and_then(|n| folder_order(n, prefix)) else { continue };
         if entry.path().is_dir() && newest.as_ref().is_none_or(|(o, _)| order > *o) {
             newest = Some((order, entry.path()));
         }
     }
     Ok(newest.map(|(_, p)| p))
+}
+
+/// The newest snapshot in `root`, if any.
+pub fn newest_backup(root: &Path) -> Result<Option<PathBuf>, PropagateError> {
+    newest(root, BACKUP_PREFIX)
+}
+
+/// What a redo did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Redone {
+    /// The undone folder whose masks are the scan's again (it is consumed).
+    pub restored: PathBuf,
+    /// How many masks the scan has now.
+    pub masks: usize,
+    /// The snapshot the replaced masks and keyframes went to (the next undo puts them back); None
+    /// when the scan had neither.
+    pub kept_in: Option<PathBuf>,
+}
+
+fn mask_count(masks: &Path) -> usize {
+    match std::fs::read_dir(masks) {
+        Ok(entries) => {
+            entries.filter_map(Result::ok).filter(|e| e.path().extension().is_some_and(|x| x == "png")).count()
+        }
+        Err(_) => 0,
+    }
+}
+
+/// Redoes the last undo on the scan at `root`: the newest `masks.undone-*` folder becomes its masks
+/// and keyframes again, and what they replace becomes the newest snapshot (so undo goes back to it).
+/// Every step is a rename inside the scan folder.
+pub fn redo_last_undo(root: &Path) -> Result<Redone, PropagateError> {
+    let Some(undone) = newest(root, UNDONE_PREFIX)? else {
+        return Err(PropagateError::NothingToRedo { root: root.to_path_buf() });
+    };
+    let masks = root.join("masks");
+    let keyframes_path = root.join(KEYFRAMES_FILE);
+    let kept_in = if masks.is_dir() || keyframes_path.exists() {
+        let snapshot = fresh_folder(root, BACKUP_PREFIX);
+        if masks.is_dir() {
+            std::fs::rename(&masks, &snapshot).map_err(io(&masks))?;
+        } else {
+            std::fs::create_dir_all(&snapshot).map_err(io(&snapshot))?;
+        }
+        if keyframes_path.exists() {
+            std::fs::rename(&keyframes_path, snapshot.join(KEYFRAMES_FILE)).map_err(io(&keyframes_path))?;
+        } else {
+            // A snapshot's empty keyframes mean "no keyframes.json" to the undo.
+            Keyframes::default().write(&snapshot)?;
+        }
+        Some(snapshot)
+    } else {
+        None
+    };
+    let saved = undone.join(KEYFRAMES_FILE);
+    if saved.exists() {
+        std::fs::rename(&saved, &keyframes_path).map_err(io(&saved))?;
+    }
+    std::fs::rename(&undone, &masks).map_err(io(&undone))?;
+    Ok(Redone { restored: undone, masks: mask_count(&masks), kept_in })
 }
 
 /// Undoes the last run of `fmov masks` (or a studio click) on the scan at `root`: its masks and
@@ -121,13 +189,7 @@ pub fn undo_last_run(root: &Path) -> Result<Undone, PropagateError> {
         }
         std::fs::rename(backup, &masks).map_err(io(backup))?;
     }
-    let count = match std::fs::read_dir(&masks) {
-        Ok(entries) => {
-            entries.filter_map(Result::ok).filter(|e| e.path().extension().is_some_and(|x| x == "png")).count()
-        }
-        Err(_) => 0,
-    };
-    Ok(Undone { restored: backup, masks: count, kept_in, keyframes_left })
+    Ok(Undone { restored: backup, masks: mask_count(&masks), kept_in, keyframes_left })
 }
 
 #[cfg(test)]
@@ -136,11 +198,13 @@ mod tests {
 
     #[test]
     fn snapshots_are_ordered_by_time_then_by_suffix() {
-        assert_eq!(snapshot_order("masks.backup-1700000000"), Some((1_700_000_000, 0)));
-        assert_eq!(snapshot_order("masks.backup-1700000000-2"), Some((1_700_000_000, 2)));
-        assert!(snapshot_order("masks.backup-1700000000-10") > snapshot_order("masks.backup-1700000000-9"));
-        assert!(snapshot_order("masks.backup-1700000001") > snapshot_order("masks.backup-1700000000-9"));
-        assert_eq!(snapshot_order("masks.undone-1700000000"), None);
-        assert_eq!(snapshot_order("masks.backup-x"), None);
+        let order = |n| folder_order(n, BACKUP_PREFIX);
+        assert_eq!(order("masks.backup-1700000000"), Some((1_700_000_000, 0)));
+        assert_eq!(order("masks.backup-1700000000-2"), Some((1_700_000_000, 2)));
+        assert!(order("masks.backup-1700000000-10") > order("masks.backup-1700000000-9"));
+        assert!(order("masks.backup-1700000001") > order("masks.backup-1700000000-9"));
+        assert_eq!(order("masks.undone-1700000000"), None);
+        assert_eq!(order("masks.backup-x"), None);
+        assert_eq!(folder_order("masks.undone-1700000000-1", UNDONE_PREFIX), Some((1_700_000_000, 1)));
     }
 }

@@ -38,6 +38,8 @@ pub enum PropagateError {
     Cancelled { backup: PathBuf },
     #[error("{}: nothing to undo (no masks.backup-* folder and no keyframes.json: no clicks made these masks)", root.display())]
     NothingToUndo { root: PathBuf },
+    #[error("{}: nothing to redo (no masks.undone-* folder: nothing was undone since the last run)", root.display())]
+    NothingToRedo { root: PathBuf },
     #[error(transparent)]
     Scan(#[from] crate::scan::ScanError),
 }
