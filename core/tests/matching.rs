@@ -169,10 +169,23 @@ fn measure_config(scan: &fmov_core::scan::Scan, matcher: &mut dyn Matcher, confi
     for gap in 1..=interval.min(n.saturating_sub(1)) {
         out.per_pair[gap] = (0..n - gap).map(|a| set.pair(a, a + gap).map_or(0, |p| p.matches.len())).collect();
     }
+    // FMOV_MATCH_LOOPS=1: each loop closure's share of matches within 3 px.
+    let print_loops = std::env::var_os("FMOV_MATCH_LOOPS").is_some();
     for pair in &set.pairs {
         let gap = pair.b - pair.a;
         assert_eq!(gap > interval, pair.loop_closure, "pair ({}, {})", pair.a, pair.b);
         out.loops.0 += usize::from(pair.loop_closure);
+        if print_loops && pair.loop_closure {
+            let good = pair
+                .matches
+                .iter()
+                .filter(|m| {
+                    true_position(scan, &mesh, &buffers[pair.a], &poses, pair.a, pair.b, m.a)
+                        .is_some_and(|t| (t - Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).norm() <= 3.0)
+                })
+                .count();
+            println!("loop closure ({}, {}): {} of {} matches within 3 px", pair.a, pair.b, good, pair.matches.len());
+        }
         for m in &pair.matches {
             let truth = true_position(scan, &mesh, &buffers[pair.a], &poses, pair.a, pair.b, m.a);
             let error = truth.map(|t| (t - Point2::new(f64::from(m.b[0]), f64::from(m.b[1]))).norm());
@@ -274,12 +287,16 @@ impl Matcher for TracksOnly {
 
 /// The README's figures for the Blender scan (another renderer, JPEG frames, a small plain bottle),
 /// with the two sources of the built-in matcher also measured alone.
-/// `cargo test --release -p fmov-core --test matching -- --ignored --nocapture blender`
+/// `cargo test --release -p fmov-core --test matching -- --ignored --nocapture blender`;
+/// `FMOV_MATCH_SCAN=DIR` measures another scan with ground truth instead (e.g. one rendered by
+/// `tests/tools/blender_scan.py`); `FMOV_MATCH_LOOPS=1` also prints each loop closure's share of
+/// matches within 3 px.
 #[test]
 #[ignore = "a benchmark on ../shared/data/scans/006_mustard_blender (a minute); run by hand"]
 fn match_accuracy_on_the_blender_scan() {
-    let shared =
-        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/scans/006_mustard_blender");
+    let shared = std::env::var_os("FMOV_MATCH_SCAN").map(std::path::PathBuf::from).unwrap_or_else(|| {
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/scans/006_mustard_blender")
+    });
     if !shared.is_dir() {
         println!("{}: not found", shared.display());
         return;

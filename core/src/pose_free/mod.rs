@@ -591,6 +591,23 @@ pub fn reconstruct_pose_free_resumable(
                 // its poses held at constant velocity.
                 loop {
                     add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
+                    let flipped = if g > 0 && config.loop_closures {
+                        flipped_loops(&trainer, config, group, &added, &pair_rays, &views, focal)
+                    } else {
+                        Vec::new()
+                    };
+                    if !flipped.is_empty() {
+                        for (a, b, angle) in &flipped {
+                            progress(Progress::Warning(format!(
+                                "loop closure ({a}, {b}) alone puts frame {b} {angle:.0} degrees from where the \
+                                 motion so far does: it matched a repeated print elsewhere on the object, dropped"
+                            )));
+                        }
+                        dropped_loops.extend(flipped.iter().map(|&(a, b, _)| (a, b)));
+                        let drop = |p: &PairRays| flipped.iter().any(|&(a, b, _)| (p.a, p.b) == (a, b));
+                        pair_rays = Arc::new(pair_rays.iter().filter(|p| !drop(p)).cloned().collect());
+                        trainer.set_matches(pair_rays.clone());
+                    }
                     if g > 0 && config.register {
                         register_group(&mut trainer, config, group, &pair_rays, &views, focal, typical);
                     }
@@ -1275,6 +1292,67 @@ fn register_group(
     }
 }
 
+/// A loop closure whose matches alone place its new frame farther than this from where the motion
+/// so far puts it (its starting pose) did not see the same side again. The true loops measured were
+/// 2-86 degrees off (the drift since their earlier frame: up to 47 on the seed-3 synthetic can, 86 on
+/// a Blender-rendered sugar box), the wrong ones 115-147 (the Blender-rendered cracker box, whose two
+/// narrow sides carry the same print: four loop pairs with every match wrong).
+const LOOP_FLIP_DEG: f64 = 100.0;
+
+/// The loop closures from the group's frames to frames trained before it that place the group's
+/// frame more than [`LOOP_FLIP_DEG`] from its starting pose, registered on each loop's matches
+/// alone: (earlier frame, later frame, degrees).
+fn flipped_loops(
+    trainer: &Trainer,
+    config: &PoseFreeConfig,
+    group: &[usize],
+    added: &[usize],
+    pair_rays: &[PairRays],
+    views: &[Matrix3<f64>],
+    focal: f64,
+) -> Vec<(usize, usize, f64)> {
+    let Some(mlp) = trainer.pose_mlp() else { return Vec::new() };
+    let trained = |j: usize| (added.contains(&j) && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
+    let check = LoopCheck { threshold: config.register_threshold_px / focal, seed: config.seed };
+    check.flipped(&trainer.fields, pair_rays, group, &|f| mlp.pose(f), &trained, views)
+}
+
+/// [`flipped_loops`] on any fields and poses.
+struct LoopCheck {
+    /// EPnP's inlier threshold on the normalised image plane.
+    threshold: f64,
+    seed: u64,
+}
+
+impl LoopCheck {
+    fn flipped(
+        &self,
+        fields: &crate::field::fields::Fields,
+        pair_rays: &[PairRays],
+        group: &[usize],
+        start: &dyn Fn(usize) -> Isometry3<f64>,
+        trained: &dyn Fn(usize) -> Option<(Isometry3<f64>, Matrix3<f64>)>,
+        views: &[Matrix3<f64>],
+    ) -> Vec<(usize, usize, f64)> {
+        let mut out = Vec::new();
+        for p in pair_rays.iter().filter(|p| p.loop_closure) {
+            let f = match (group.contains(&p.a), group.contains(&p.b)) {
+                (true, false) if trained(p.b).is_some() => p.a,
+                (false, true) if trained(p.a).is_some() => p.b,
+                _ => continue,
+            };
+            let fit = register::Fit::plain(self.threshold, self.seed ^ f as u64);
+            let one = std::slice::from_ref(p);
+            let Some(r) = register::register_frame(fields, one, f, &views[f], trained, &fit) else { continue };
+            let angle = start(f).rotation.angle_to(&r.pose.rotation).to_degrees();
+            if angle > LOOP_FLIP_DEG {
+                out.push((p.a, p.b, angle));
+            }
+        }
+        out
+    }
+}
+
 /// With `config.pin_held`, keeps a held group's poses where they are from now on.
 fn pin(trainer: &mut Trainer, config: &PoseFreeConfig, group: &[usize]) {
     if let Some(m) = trainer.pose_mlp_mut().filter(|_| config.pin_held) {
@@ -1744,6 +1822,68 @@ fn rows(p: &Isometry3<f64>) -> [[f64; 4]; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Matches between frame 0 (pose `seen`) and frame 1 on the fields' initial sphere, where frame 1
+    /// sees the object at `truth` turned by `turn` about its centre: a loop pair (0, 1) that matched
+    /// the same print on another side when `turn` is not the identity.
+    fn sphere_loop(seen: &Isometry3<f64>, truth: &Isometry3<f64>, turn: &UnitQuaternion<f64>) -> PairRays {
+        use crate::train::trainer::MatchEnds;
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let radius = f64::from(crate::field::fields::FieldConfig::default().init_radius);
+        let other = truth * Isometry3::from_parts(Default::default(), *turn);
+        let mut points = Vec::new();
+        while points.len() < 60 {
+            let v = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let x = nalgebra::Point3::from(v.normalize() * radius);
+            let (pa, pb) = (seen * x, other * x);
+            // Only points on the sphere's near side in both views (no self-occlusion).
+            if pa.z < seen.translation.z && pb.z < other.translation.z {
+                points.push(MatchEnds {
+                    dir_a: pa.coords.normalize().cast::<f32>(),
+                    dir_b: pb.coords.normalize().cast::<f32>(),
+                    norm_a: [pa.x / pa.z, pa.y / pa.z],
+                    norm_b: [pb.x / pb.z, pb.y / pb.z],
+                });
+            }
+        }
+        PairRays { a: 0, b: 1, points, loop_closure: true }
+    }
+
+    #[test]
+    fn a_loop_closure_that_matched_another_side_is_found_and_a_true_one_is_not() {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let fields = crate::field::fields::Fields::new(
+            &crate::field::fields::FieldConfig { sdf_res: 64, ..Default::default() },
+            &mut rng,
+        );
+        let seen = Isometry3::from_parts(
+            nalgebra::Translation3::new(0.0, 0.0, 3.0),
+            UnitQuaternion::from_euler_angles(0.1, 0.2, 0.0),
+        );
+        let truth = Isometry3::from_parts(
+            nalgebra::Translation3::new(0.05, -0.02, 3.1),
+            UnitQuaternion::from_euler_angles(0.1, 0.9, 0.1),
+        );
+        // Where the motion so far puts frame 1: drifted 25 degrees from the truth.
+        let drift = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 25f64.to_radians());
+        let start = Isometry3::from_parts(truth.translation, drift * truth.rotation);
+        let views = [Matrix3::identity(); 2];
+        let trained = |j: usize| (j == 0).then_some((seen, views[0]));
+        // The default inlier threshold: 4 px at a focal length of 614 px.
+        let check = LoopCheck { threshold: 4.0 / 614.0, seed: 1 };
+        let found = |pair: PairRays| check.flipped(&fields, &[pair], &[1], &|_| start, &trained, &views);
+
+        assert!(found(sphere_loop(&seen, &truth, &UnitQuaternion::identity())).is_empty(), "a drifted true loop");
+        let flip = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 120f64.to_radians());
+        let flipped = found(sphere_loop(&seen, &truth, &flip));
+        assert!(flipped.len() == 1 && (flipped[0].2 - 120.0).abs() < 30.0, "{flipped:?}");
+        // Only loops into the group from frames trained before it are checked.
+        let mut near = sphere_loop(&seen, &truth, &flip);
+        near.loop_closure = false;
+        assert!(found(near).is_empty());
+    }
 
     #[test]
     fn the_looser_prior_is_taken_only_where_the_masks_agree_clearly_better() {
