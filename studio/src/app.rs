@@ -407,12 +407,7 @@ impl StudioApp {
     /// Undoes the last mask run (a click on any frame, or `fmov masks`): the masks and keyframes from
     /// before it come back, and the undone ones are kept in the scan's `masks.undone-*` folder.
     pub fn undo_masks(&mut self) {
-        let Ok(scan) = &self.scan else { return };
-        if self.job.is_some() {
-            self.log.push("busy: wait for the running job or cancel it".into());
-            return;
-        }
-        let line = match fmov_core::masks::history::undo_last_run(&scan.root) {
+        self.step_mask_history(|root| match fmov_core::masks::history::undo_last_run(root) {
             Ok(u) => match u.restored {
                 Some(_) => format!(
                     "undone: the {} masks from before the last click are back (the undone ones are in {})",
@@ -424,23 +419,27 @@ impl StudioApp {
                 }
             },
             Err(e) => format!("nothing undone: {e}"),
-        };
-        self.log.push(line);
-        self.reload_scan();
+        });
     }
 
     /// Redoes the last undo (until the next click): its masks and keyframes come back, and the ones
     /// they replace become the newest backup, which the next undo puts back.
     pub fn redo_masks(&mut self) {
+        self.step_mask_history(|root| match fmov_core::masks::history::redo_last_undo(root) {
+            Ok(r) => format!("redone: the {} masks of the click undone last are back", r.masks),
+            Err(e) => format!("nothing redone: {e}"),
+        });
+    }
+
+    /// One step through the masks' history (undo or redo) on the open scan's folder, unless a job is
+    /// running: logs the step's line and reloads the scan.
+    fn step_mask_history(&mut self, step: impl FnOnce(&std::path::Path) -> String) {
         let Ok(scan) = &self.scan else { return };
         if self.job.is_some() {
             self.log.push("busy: wait for the running job or cancel it".into());
             return;
         }
-        let line = match fmov_core::masks::history::redo_last_undo(&scan.root) {
-            Ok(r) => format!("redone: the {} masks of the click undone last are back", r.masks),
-            Err(e) => format!("nothing redone: {e}"),
-        };
+        let line = step(&scan.root);
         self.log.push(line);
         self.reload_scan();
     }

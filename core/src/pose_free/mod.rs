@@ -592,7 +592,7 @@ pub fn reconstruct_pose_free_resumable(
                 loop {
                     add_group(&mut trainer, group, &mut added, &cameras, six_dof)?;
                     let flipped = if g > 0 && config.loop_closures {
-                        flipped_loops(&trainer, config, group, &added, &pair_rays, &views, focal)
+                        flipped_loops(&trainer, config, group, &pair_rays, &views, focal)
                     } else {
                         Vec::new()
                     };
@@ -603,10 +603,8 @@ pub fn reconstruct_pose_free_resumable(
                                  motion so far does: it matched a repeated print elsewhere on the object, dropped"
                             )));
                         }
-                        dropped_loops.extend(flipped.iter().map(|&(a, b, _)| (a, b)));
-                        let drop = |p: &PairRays| flipped.iter().any(|&(a, b, _)| (p.a, p.b) == (a, b));
-                        pair_rays = Arc::new(pair_rays.iter().filter(|p| !drop(p)).cloned().collect());
-                        trainer.set_matches(pair_rays.clone());
+                        let flip = |p: &PairRays| flipped.iter().any(|&(a, b, _)| (p.a, p.b) == (a, b));
+                        drop_pairs(&mut trainer, &mut pair_rays, &mut dropped_loops, flip);
                     }
                     if g > 0 && config.register {
                         register_group(&mut trainer, config, group, &pair_rays, &views, focal, typical);
@@ -645,9 +643,7 @@ pub fn reconstruct_pose_free_resumable(
                             "{why} (typical step {:.1}): group trained again without its loop closures",
                             typical.to_degrees()
                         )));
-                        dropped_loops.extend(pair_rays.iter().filter(|p| closing(p)).map(|p| (p.a, p.b)));
-                        pair_rays = Arc::new(pair_rays.iter().filter(|p| !closing(p)).cloned().collect());
-                        trainer.set_matches(pair_rays.clone());
+                        drop_pairs(&mut trainer, &mut pair_rays, &mut dropped_loops, closing);
                         continue;
                     }
                     progress(Progress::Warning(format!(
@@ -1306,13 +1302,12 @@ fn flipped_loops(
     trainer: &Trainer,
     config: &PoseFreeConfig,
     group: &[usize],
-    added: &[usize],
     pair_rays: &[PairRays],
     views: &[Matrix3<f64>],
     focal: f64,
 ) -> Vec<(usize, usize, f64)> {
     let Some(mlp) = trainer.pose_mlp() else { return Vec::new() };
-    let trained = |j: usize| (added.contains(&j) && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
+    let trained = |j: usize| (mlp.added[j] && !group.contains(&j)).then(|| (mlp.pose(j), views[j]));
     let check = LoopCheck { threshold: config.register_threshold_px / focal, seed: config.seed };
     check.flipped(&trainer.fields, pair_rays, group, &|f| mlp.pose(f), &trained, views)
 }
@@ -1351,6 +1346,19 @@ impl LoopCheck {
         }
         out
     }
+}
+
+/// Drops the loop closures `drop` picks from the matches for the rest of the run (the refinement
+/// included; `dropped` goes into the checkpoint).
+fn drop_pairs(
+    trainer: &mut Trainer,
+    pair_rays: &mut Arc<Vec<PairRays>>,
+    dropped: &mut Vec<(usize, usize)>,
+    drop: impl Fn(&PairRays) -> bool,
+) {
+    dropped.extend(pair_rays.iter().filter(|p| drop(p)).map(|p| (p.a, p.b)));
+    *pair_rays = Arc::new(pair_rays.iter().filter(|p| !drop(p)).cloned().collect());
+    trainer.set_matches(pair_rays.clone());
 }
 
 /// With `config.pin_held`, keeps a held group's poses where they are from now on.
